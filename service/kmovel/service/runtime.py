@@ -70,7 +70,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import re
 import threading
 import time
@@ -97,7 +96,7 @@ from kmovel.protocol.messages import (
     Reason,
     Status,
 )
-from kmovel.service.cycle_job import CycleJob
+from kmovel.service.cycle_job import DELIVERING, CycleJob, CycleQueue
 from kmovel.service.cycle_state import Cycle as _Cycle
 from kmovel.service.cycle_state import state as _state
 from kmovel.service.fairness import FairLock
@@ -195,8 +194,9 @@ class Runtime:
         self._generation = 0  # increments on every settings swap
         self._trust = SensorTrust(settings.sensors, settings.safety.source_conflict_window)
         self._freeze = FreezeDetector()
-        self._jobs: queue.Queue = queue.Queue(maxsize=1)
+        self._jobs = CycleQueue()  # the TCP path's cycles, first come first served
         self._worker: threading.Thread | None = None
+        self._worker_lock = threading.Lock()
         self._wait: Callable[[threading.Event, float], bool] = lambda ev, t: ev.wait(t)
         self._frames_lock = threading.Lock()  # guards _slots (Zenoh threads write)
         self._settings_lock = threading.Lock()
@@ -535,39 +535,54 @@ class Runtime:
         finally:
             self._cycle_lock.release()
 
-    def cycle_within(self, req: Joints, t_recv: float) -> Offset:
+    def cycle_within(self, req: Joints, t_recv: float, deliver=None) -> Offset:
         """One JOINTS request answered by ``t_recv + DEADLINE_SHARE * cycle_timeout``.
 
         ``t_recv`` is when the request's first byte reached the socket (``self.clock``).
-        The cycle runs on the runtime's worker thread; if it is not done by the deadline
-        the reply is HOLD 8 and the cycle finishes in the background (its map stays, its
-        reply is dropped and recorded as the HOLD 8 that was sent).
+        The cycle runs on the runtime's worker thread, the queued cycles in arrival order;
+        if it is not done by the deadline the reply is HOLD 8 and the cycle finishes in the
+        background (its map stays, its reply is dropped and recorded as the HOLD 8 that was
+        sent); a cycle still queued at its deadline is never computed.
+
+        ``deliver(reply)``: called on the worker's thread with the reply it decided in
+        time, before this returns (the TCP server sends it from there: one thread handoff
+        per reply instead of two). The return value is the reply either way; when
+        ``deliver`` was not called (HOLD 8 on the deadline) the caller sends it.
         """
         deadline = t_recv + DEADLINE_SHARE * self._settings.controller.cycle_timeout
-        left = deadline - self.clock()
-        if left <= 0 or not self._cycle_lock.acquire(timeout=left):
+        if deadline - self.clock() <= 0:
             self.metrics.count_reply(Status.HOLD, Reason.OVERLOADED)
             return _offset(req.seq, Status.HOLD, Reason.OVERLOADED)
-        job = CycleJob(req, t_recv, _offset(req.seq, Status.HOLD, Reason.OVERLOADED))
-        try:
-            self._start_worker()
-            self._jobs.put_nowait(job)  # we hold the lock: the worker is idle
-        except Exception:
-            self._cycle_lock.release()
-            raise
+        job = CycleJob(req, t_recv, _offset(req.seq, Status.HOLD, Reason.OVERLOADED), deliver)
+        self._start_worker()
+        self._jobs.put(job)
         if self._wait(job.done, max(0.0, deadline - self.clock())):
             return job.reply
-        return job.abandon()
+        late = job.abandon()
+        if late is DELIVERING:  # claimed by the worker just in time: it sends that reply
+            job.done.wait()
+            return job.reply
+        if not job.started:  # never computed: nobody else counts this reply
+            self.metrics.count_reply(Status.HOLD, Reason.OVERLOADED)
+        return late
 
     def _start_worker(self) -> None:
         if self._worker is None or not self._worker.is_alive():
-            self._worker = threading.Thread(target=self._work, name="kmovel-cycle", daemon=True)
-            self._worker.start()
+            with self._worker_lock:
+                if self._worker is None or not self._worker.is_alive():
+                    self._worker = threading.Thread(
+                        target=self._work, name="kmovel-cycle", daemon=True
+                    )
+                    self._worker.start()
 
     def _work(self) -> None:
         while True:
-            job = self._jobs.get()
+            job = self._jobs.take()
+            # the cycle lock still excludes the in-process callers (cycle, goal)
+            self._cycle_lock.acquire()
             try:
+                if not job.begin():
+                    continue  # its deadline passed while queued: HOLD 8 was sent
                 self._cycle_locked(job.req, job.t_recv, job)
             except Exception:
                 log.exception("cycle failed; answering HOLD 8")

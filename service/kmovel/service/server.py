@@ -46,6 +46,35 @@ class _Conn:
         self.evicted = False
 
 
+class _Delivery:
+    """Sends one reply from the runtime's worker thread without ever blocking it.
+
+    The reply goes out with one non-blocking send; what the socket buffer cannot take
+    (a peer that stopped reading) is left in ``rest`` for the connection's own thread,
+    which blocks on it alone.
+    """
+
+    __slots__ = ("sock", "called", "rest", "failed")
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.called = False
+        self.rest = b""
+        self.failed = False
+
+    def __call__(self, reply) -> None:
+        data = codec.encode(reply)
+        self.called = True
+        try:
+            n = self.sock.send(data, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            n = 0
+        except OSError:
+            self.failed = True
+            return
+        self.rest = data[n:]
+
+
 class ControllerServer:
     """Serve KCA/1 for ``runtime`` on ``host:port`` (port 0 picks a free one: see ``port``).
 
@@ -266,11 +295,17 @@ class ControllerServer:
             self._refuse(conn, codec.peek_header(buf), e.reason, str(e))
             return False
         if isinstance(msg, Joints):
-            reply = self._answer_joints(state, msg, t_recv)
+            out = _Delivery(conn)
+            reply = self._answer_joints(state, msg, t_recv, out)
+            if out.failed:
+                raise _Closed
+            if out.rest or not out.called:  # the rest of it, or HOLD 8 sent here
+                conn.settimeout(self.read_timeout)
+                self._send(conn, out.rest if out.called else codec.encode(reply))
         else:
             reply = self.runtime.handle(msg, t_recv)
-        if reply is not None:
-            self._send(conn, codec.encode(reply))
+            if reply is not None:
+                self._send(conn, codec.encode(reply))
         if isinstance(msg, Bye):
             return False
         if reply is not None and getattr(reply, "status", Status.OK) == Status.ERROR:
@@ -278,7 +313,7 @@ class ControllerServer:
             return False
         return True
 
-    def _answer_joints(self, state: _Conn, msg: Joints, t_recv: float) -> Offset:
+    def _answer_joints(self, state: _Conn, msg: Joints, t_recv: float, out) -> Offset:
         if not state.quota.take():
             self.runtime.reject("controller", "over_quota")
             self.runtime.metrics.count_reply(Status.HOLD, Reason.OVERLOADED)
@@ -293,7 +328,9 @@ class ControllerServer:
                 0.0,
                 codec.FRAME_AGE_NONE_MS,
             )
-        return self.runtime.cycle_within(msg, t_recv)
+        # blocking mode while the worker may send: its MSG_DONTWAIT send then never waits
+        state.sock.settimeout(None)
+        return self.runtime.cycle_within(msg, t_recv, out)
 
     def _fill(self, conn: socket.socket, buf: bytearray, n: int, deadline: float) -> None:
         while len(buf) < n:
