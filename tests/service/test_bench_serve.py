@@ -27,6 +27,7 @@ def test_bench_serve_reports_every_client_and_sensor_count(tmp_path):
         assert run["reply_ms"]["n"] == sum(run["statuses"].values())
         assert run["reply_ms"]["p50"] <= run["reply_ms"]["p99"] <= run["reply_ms"]["max"]
         assert run["rss_mb"] and all(m is None or m > 0 for _, m in run["rss_mb"])
+        assert run["service_cpu_ms_per_reply"] > 0 and run["service_cores"] > 0
     assert "sensors 2 clients 2x20 Hz" in r.output
 
 

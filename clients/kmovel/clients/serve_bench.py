@@ -67,6 +67,15 @@ def _rss_mb(pid: int) -> float | None:
     return None
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (all its threads)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _service_pid(popen: subprocess.Popen) -> int:
     """The python process of ``kmovel serve`` (below ``ip netns exec`` when namespaced)."""
     try:
@@ -252,6 +261,7 @@ def run_one(
         _client(host, port, 50.0, time.perf_counter() + 1.0, ClientStats(), q_deg, tcp)
         ingest.clear()
         stats = [ClientStats() for _ in range(clients)]
+        cpu_start = _cpu_s(pid)
         t_start = time.perf_counter()
         t_end = t_start + seconds
         threads = [
@@ -267,6 +277,7 @@ def run_one(
         for t in threads:
             t.join()
         span = time.perf_counter() - t_start
+        cpu_end = _cpu_s(pid)
         n_ingest = len(ingest)
         if http is not None and not ns:
             probes["patch_pose"] = _probe(
@@ -304,6 +315,16 @@ def run_one(
         "seconds": round(span, 2),
         "per_client_hz": [round(s.replies / span, 1) for s in stats],
         "errors": sum(s.errors for s in stats),
+        # the service's CPU per reply, every thread (map worker and sensors included): what
+        # the neighbours' load moves least
+        "service_cpu_ms_per_reply": (
+            None
+            if cpu_start is None or cpu_end is None or not sum(s.replies for s in stats)
+            else round((cpu_end - cpu_start) * 1e3 / sum(s.replies for s in stats), 3)
+        ),
+        "service_cores": (
+            None if cpu_start is None or cpu_end is None else round((cpu_end - cpu_start) / span, 2)
+        ),
         "reply_ms": {k: (v * 1e3 if k != "n" else v) for k, v in _pct(lat).items()},
         "frame_age_ms": _pct([a for s in stats for a in s.ages]),
         "statuses": statuses,
@@ -436,7 +457,9 @@ def format_record(r: dict) -> str:
         f"frame age p50 {age.get('p50', nan):.0f} p99 {age.get('p99', nan):.0f} ms, "
         f"ingest p50 {ing.get('p50', nan):.1f} ms (n={ing.get('n', 0)}, per frame "
         f"{r.get('ingest_per_frame_ms', {}).get('p50', nan):.1f}), "
-        f"RSS {min(rss, default=0):.0f}..{max(rss, default=0):.0f} MB, {r['statuses']}"
+        f"RSS {min(rss, default=0):.0f}..{max(rss, default=0):.0f} MB, "
+        f"service CPU {r.get('service_cpu_ms_per_reply') or nan:.2f} ms/reply "
+        f"({r.get('service_cores') or nan:.2f} cores), {r['statuses']}"
     )
 
 

@@ -185,6 +185,7 @@ class Runtime:
 
             chain = robot_chain(settings.robot)
         self.chain = chain
+        self._bounds = None  # (chain, lower, upper) of the joint-limit check
         self.recorder = recorder
         self.clock = clock
         self.wall_clock = wall_clock
@@ -629,14 +630,23 @@ class Runtime:
             )
         return reply
 
+    def _limit_bounds(self, chain) -> tuple[np.ndarray, np.ndarray]:
+        """The accepted joint range of ``chain`` (its limits widened by 1e-6 rad), built
+        once per chain rather than per request."""
+        cached = self._bounds
+        if cached is None or cached[0] is not chain:
+            lim = np.asarray(chain.limits)
+            cached = self._bounds = (chain, lim[:, 0] - 1e-6, lim[:, 1] + 1e-6)
+        return cached[1], cached[2]
+
     def _checked_joints(self, req: Joints):
         """The request's joints (rad) if checks 1 and 2 pass, else None."""
         chain = self.chain
         if len(req.joints_deg) != chain.n_joints:
             return None
         q = units.rad_from_deg(req.joints_deg)
-        lim = np.asarray(chain.limits)
-        if np.any(q < lim[:, 0] - 1e-6) or np.any(q > lim[:, 1] + 1e-6):
+        lo, hi = self._limit_bounds(chain)
+        if np.any(q < lo) or np.any(q > hi):
             return None
         try:
             q_rep = units.quaternion_from_abb(req.tcp[3:])
@@ -674,8 +684,8 @@ class Runtime:
         if len(req.joints_deg) != chain.n_joints:
             return self._error(req, "joint_count")
         q = units.rad_from_deg(req.joints_deg)
-        lim = np.asarray(chain.limits)
-        if np.any(q < lim[:, 0] - 1e-6) or np.any(q > lim[:, 1] + 1e-6):
+        lo, hi = self._limit_bounds(chain)
+        if np.any(q < lo) or np.any(q > hi):
             return self._error(req, "joint_limits")
         try:
             q_rep = units.quaternion_from_abb(req.tcp[3:])
