@@ -138,10 +138,11 @@ class Metrics:
             ["method"],
             registry=r,
         )
-        # Every status/reason pair exists from the start so dashboards see zeros.
-        for s in Status:
-            for q in Reason:
-                self.replies.labels(s.name, q.name)
+        # Every status/reason pair exists from the start so dashboards see zeros; the
+        # children are kept by code, so that a reply counts without a label lookup.
+        self._reply_counters = {
+            (int(s), int(q)): self.replies.labels(s.name, q.name) for s in Status for q in Reason
+        }
         for source, reasons in REJECT_REASONS.items():
             for reason in reasons:
                 self.rejected.labels(source, reason)
@@ -150,7 +151,10 @@ class Metrics:
         self.registry.register(_FrameAgeCollector(ages))
 
     def count_reply(self, status, reason) -> None:
-        self.replies.labels(Status(status).name, Reason(reason).name).inc()
+        child = self._reply_counters.get((int(status), int(reason)))
+        if child is None:  # not a known code: refused by the enums as before
+            child = self.replies.labels(Status(status).name, Reason(reason).name)
+        child.inc()
 
     def count_rejected(self, source: str, reason: str) -> None:
         self.rejected.labels(source, reason).inc()
