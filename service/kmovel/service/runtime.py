@@ -22,11 +22,12 @@ request, in this order (the first that applies decides the reply):
     singularity -> HOLD 17, no progress towards the GOAL while pushed -> HOLD 18
 11. otherwise                                                  -> OK with the offset (mm)
 
-HOLD and STOP carry a zero offset. A pipeline failure or a cycle lock not obtained within
-the cycle timeout answers HOLD 8 (overloaded). Settings written by ``request_settings``
-(the HTTP PATCH) are swapped in at the start of the next cycle, never inside one, and a
-frame is processed under exactly one settings generation: its sensor pose and its
-plausibility are taken from the settings of the cycle that ingests it.
+HOLD and STOP carry a zero offset. A pipeline failure or a cycle not started (cycle lock,
+or the worker's queue for TCP cycles) within the cycle timeout answers HOLD 8 (overloaded).
+Settings written by ``request_settings`` (the HTTP PATCH) are swapped in at the start of
+the next cycle, never inside one, and a frame is processed under exactly one settings
+generation: its sensor pose and its plausibility are taken from the settings of the cycle
+that ingests it.
 
 Sensor payloads from the network (``submit_payload``) must be trusted (``trust``) and
 plausible (``plausibility``); frames handed in by in-process code (``submit_frame``) are

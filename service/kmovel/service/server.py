@@ -3,14 +3,18 @@
 A connection is closed after any ERROR reply (malformed, truncated, oversized or
 wrong-version input, or a request the runtime refuses), after BYE, on EOF, and when a
 request does not complete within ``read_timeout``. Other connections are unaffected: the
-only shared state is the runtime, whose cycle lock serialises pipeline access in arrival
-order.
+only shared state is the runtime, whose worker computes the connections' cycles one at a
+time in arrival order.
 
 Every JOINTS is answered within ``cycle_timeout`` of its first byte reaching the socket
-(``Runtime.cycle_within``). Each connection has a request quota (``max_request_rate``);
-requests above it are answered HOLD 8 without touching the pipeline. When every slot is
-taken, a new connection evicts an over-quota connection, else the longest idle one (idle
-at least ``evict_idle_after``): forgotten sockets cannot lock the controller out.
+(``Runtime.cycle_within``). A reply decided in time is sent by the runtime's worker
+thread itself (a non-blocking send; what a full socket buffer cannot take is sent by the
+connection's thread); HOLD 8 on the deadline is sent by the connection's thread. Never
+both: the job is claimed once (``cycle_job``). Each connection has a request quota
+(``max_request_rate``); requests above it are answered HOLD 8 without touching the
+pipeline. When every slot is taken, a new connection evicts an over-quota connection, else
+the longest idle one (idle at least ``evict_idle_after``): forgotten sockets cannot lock
+the controller out.
 """
 
 from __future__ import annotations
