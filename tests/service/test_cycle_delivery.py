@@ -196,3 +196,19 @@ def test_the_worker_never_blocks_on_a_peer_that_stopped_reading():
     finally:
         a.close()
         b.close()
+
+
+def test_a_reply_seen_on_the_socket_has_its_cycle_recorded(
+    make_settings, pipeline, obstacle, q_deg
+):
+    from kmovel.clients.controller import ControllerClient
+    from kmovel.service.server import ControllerServer
+
+    rt, gated, cycled = _runtime(make_settings, pipeline, obstacle)
+    rt._wait = lambda ev, t: ev.wait(60.0)
+    with ControllerServer(rt, port=0) as srv, ControllerClient(port=srv.port, timeout=60) as c:
+        for i in range(5):
+            r = c.joints(q_deg)
+            # the state, listeners and recording of a cycle are done before its reply leaves
+            assert rt.latest["seq"] == r.seq and rt.n_cycles == i + 1
+            assert r.status == Status.OK

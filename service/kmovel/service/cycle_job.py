@@ -2,9 +2,10 @@
 first-come-first-served queue of those cycles.
 
 The socket thread queues its job and waits for it until the deadline. The worker takes the
-jobs in arrival order; when a job's reply is decided in time, the worker claims the job and
-hands the reply to the job's ``deliver`` itself (the socket's sender), so the reply leaves
-without waking the socket thread first. When the deadline passes first, the socket thread
+jobs in arrival order; when a job's reply is decided in time, the worker claims the job and,
+once the cycle's record is complete (state, listeners, recording), hands the reply to the
+job's ``deliver`` itself (the socket's sender), so the reply leaves without waking the
+socket thread first. When the deadline passes first, the socket thread
 claims the job and sends ``late`` (HOLD 8): a queued job is then taken out of the queue and
 never computed, a started one finishes in the background and its reply is dropped (the
 worker records the HOLD 8 that was sent instead). Exactly one of the two sends: the claim
@@ -32,6 +33,7 @@ class CycleJob:
         self._lock = threading.Lock()
         self._abandoned = False
         self._started = False
+        self._delivered = False
         self._queue: CycleQueue | None = None
 
     @property
@@ -47,23 +49,35 @@ class CycleJob:
             self._started = True
             return True
 
-    def offer(self, reply):
+    def claim(self, reply):
         """The worker's reply; returns the one actually sent (``late`` when too late).
 
-        In time, the reply is claimed and handed to ``deliver`` before ``done`` is set.
+        A reply claimed in time is the job's: the deadline can no longer send HOLD 8. It is
+        handed to ``deliver`` by :meth:`finish`, after the cycle's bookkeeping.
         """
         with self._lock:
             if self._abandoned:
                 return self.late
-            if self.reply is not None:
-                return self.reply  # offered already (a failure after the reply): sent once
-            self.reply = reply
+            if self.reply is None:
+                self.reply = reply
+            return self.reply  # claimed once: a failure after the claim sends nothing new
+
+    def finish(self) -> None:
+        """Send the claimed reply (``deliver``, once) and wake the waiting caller."""
         try:
-            if self.deliver is not None:
-                self.deliver(reply)
+            with self._lock:
+                send = self.reply is not None and not self._delivered
+                self._delivered = True
+            if send and self.deliver is not None:
+                self.deliver(self.reply)
         finally:
             self.done.set()
-        return reply
+
+    def offer(self, reply):
+        """:meth:`claim` and :meth:`finish` at once; returns the reply actually sent."""
+        sent = self.claim(reply)
+        self.finish()
+        return sent
 
     def abandon(self):
         """The deadline passed: ``late`` for the caller to send, or ``DELIVERING`` when the

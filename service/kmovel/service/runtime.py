@@ -547,9 +547,10 @@ class Runtime:
         sent); a cycle still queued at its deadline is never computed.
 
         ``deliver(reply)``: called on the worker's thread with the reply it decided in
-        time, before this returns (the TCP server sends it from there: one thread handoff
-        per reply instead of two). The return value is the reply either way; when
-        ``deliver`` was not called (HOLD 8 on the deadline) the caller sends it.
+        time, after the cycle's bookkeeping and before this returns (the TCP server sends
+        it from there: one thread handoff per reply instead of two). The return value is
+        the reply either way; when ``deliver`` was not called (HOLD 8 on the deadline) the
+        caller sends it.
         """
         deadline = t_recv + DEADLINE_SHARE * self._settings.controller.cycle_timeout
         if deadline - self.clock() <= 0:
@@ -588,8 +589,10 @@ class Runtime:
                 self._cycle_locked(job.req, job.t_recv, job)
             except Exception:
                 log.exception("cycle failed; answering HOLD 8")
-                job.offer(_offset(job.req.seq, Status.HOLD, Reason.OVERLOADED))
+                job.claim(_offset(job.req.seq, Status.HOLD, Reason.OVERLOADED))
             finally:
+                # the reply leaves once the cycle is recorded: whoever sees it sees its state
+                job.finish()
                 self._cycle_lock.release()
 
     def _cycle_locked(self, req: Joints, t_recv: float, job: CycleJob | None = None) -> Offset:
@@ -598,7 +601,7 @@ class Runtime:
         ctx = _Cycle(req, t_recv)
         reply = self._decide(req, s, ctx)
         if job is not None:
-            reply = job.offer(reply)  # HOLD 8 if the deadline passed: what was sent
+            reply = job.claim(reply)  # HOLD 8 if the deadline passed: what was sent
         self._computed_last_cycle = ctx.result is not None and reply.reason != Reason.OVERLOADED
         t_done = self.clock()
         self.n_cycles += 1
