@@ -54,7 +54,7 @@ def test_bench_pose_puts_the_tool_beside_the_bottle(case):
     assert (case.depth > 0).mean() > 0.9
 
 
-def test_baseline_computes_the_same_as_the_pipeline(case):
+def test_baseline_computes_the_same_as_the_pipeline(case, surface_ref):
     from kmovel.bench.baseline import BaselinePipeline
     from kmovel.core.pipeline import ForcePipeline
     from kmovel.core.types import SensorFrame
@@ -70,6 +70,9 @@ def test_baseline_computes_the_same_as_the_pipeline(case):
     np.testing.assert_allclose(
         res.wrenches, ref["wrenches"], rtol=0, atol=2e-3 * np.abs(ref["wrenches"]).max()
     )
+    # the baseline measures vertex to voxel centre; the pipeline's distance is the link
+    # surface's, on the baseline's obstacles by brute force
+    ref = surface_ref(p, p.chain.link_frames(case.q), b.obstacles, ref)
     assert res.min_distance == pytest.approx(ref["min_distance"], abs=1e-3)
     assert 0 < res.min_distance < 0.3  # the tool is near the bottle and table
 

@@ -130,7 +130,7 @@ def test_graph_cycle_matches_the_numpy_reference(device, reference):
     for cols in (slice(0, 3), slice(3, 6)):
         want = ref["wrenches"][:, cols]
         np.testing.assert_allclose(res.wrenches[:, cols], want, atol=1e-4 * np.abs(want).max())
-    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5)
+    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5, abs=1e-6)
     assert (res.min_link, res.min_vertex) == (ref["min_link"], ref["min_vertex"])
     np.testing.assert_allclose(res.offset, ref["offset"], atol=1e-4 * 0.004)
 

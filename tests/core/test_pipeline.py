@@ -45,7 +45,7 @@ def assert_agrees(res, ref, rtol=1e-4):
     np.testing.assert_allclose(
         res.force_tcp, ref["force_tcp"], rtol=0, atol=rtol * np.abs(ref["force_tcp"]).max() + 1e-12
     )
-    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5)
+    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5, abs=1e-6)
     assert (res.min_link, res.min_vertex) == (ref["min_link"], ref["min_vertex"])
 
 

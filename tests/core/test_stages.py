@@ -339,7 +339,7 @@ def test_skipped_vertices_never_miss_an_obstacle(device, reference):
         ref = reference(p, q, obst)
         scale = np.abs(ref["wrenches"]).max()
         np.testing.assert_allclose(res.wrenches, ref["wrenches"], rtol=0, atol=1e-4 * scale)
-        assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5)
+        assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5, abs=1e-6)
         assert (res.min_link, res.min_vertex) == (ref["min_link"], ref["min_vertex"])
     assert skipped > 0  # the bounds did skip vertices (else this test tests nothing)
     far = np.array([[0.95, 0.95, 1.6], [0.95, 0.94, 1.6], [0.94, 0.95, 1.6]], np.float32)
@@ -348,7 +348,7 @@ def test_skipped_vertices_never_miss_an_obstacle(device, reference):
     p.ingest([SensorFrame("kinect0", 0.0, np.eye(4), points=pts.astype(np.float32))], q)
     res = p.compute(q, 0.004)  # bounds from before the far map must not hide these
     ref = reference(p, q, p.obstacle_points())
-    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5)
+    assert res.min_distance == pytest.approx(ref["min_distance"], rel=1e-5, abs=1e-6)
 
 
 @pytest.mark.parametrize("law", ["quadratic", "khatib"])

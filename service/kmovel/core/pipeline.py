@@ -51,6 +51,7 @@ from kmovel.core.map_sparse import SparseBrickMap, next_pow2
 from kmovel.core.maps import MapContext
 from kmovel.core.removal import RemovalStage
 from kmovel.core.staging import FrameStaging, check_frame
+from kmovel.core.surface_distance import SurfaceDistanceStage, surface_prims
 from kmovel.core.types import CycleResult, MapStats, SensorFrame, VertexModel
 from kmovel.core.voxel_map import Bounds
 from kmovel.errors import ConfigError
@@ -73,6 +74,9 @@ class ForcePipeline:
     force_model : a :class:`VertexModel` to sum the forces on instead of the one
         ``settings.robot`` names (benchmarks against other geometry); self-removal keeps
         the settings' model
+    force_surface : the primitives ``force_model`` was sampled on: the link distances are
+        then exact to them (:mod:`kmovel.core.surface_distance`), as for the built-in
+        robots; without, a handed-in model keeps the vertex distance
     """
 
     def __init__(
@@ -84,6 +88,7 @@ class ForcePipeline:
         mesh_loader=None,
         description_loader=None,
         force_model: VertexModel | None = None,
+        force_surface=None,
     ):
         import warp as wp
 
@@ -99,6 +104,8 @@ class ForcePipeline:
         self._mesh_loader = mesh_loader
         self._description_loader = description_loader
         self._force_model = force_model
+        self._force_surface = tuple(force_surface) if force_surface is not None else None
+        self._meshes_now = None
         self._last_compute: float | None = None
         self._n_points_cap = 0
         self._stats = MapStats()
@@ -136,6 +143,7 @@ class ForcePipeline:
             self._guards = GuardStage(settings, self)
             return
         meshes = self._meshes(settings.robot)
+        self._meshes_now = meshes
         self.chain = (
             meshes.chain if meshes and meshes.chain else chain_by_name(settings.robot.model)
         )
@@ -196,6 +204,12 @@ class ForcePipeline:
         self.map = backend(self.ctx, xforms_of)
         self.removal = RemovalStage(self.ctx, self.removal_model)
         self.forces = ForceStage(self.ctx, self.model, s.forces)
+        # the link distances exact to the primitives the force model samples (None: a model
+        # without primitives keeps the vertex distance)
+        prims = self._force_surface or surface_prims(s.robot, self._meshes_now, self._force_model)
+        self.surface = (
+            None if not prims else SurfaceDistanceStage(self.forces, prims, s.map.voxel_size)
+        )
         self.kinematics = DeviceKinematics(L, self.chain, self.model.n_frames)
         self._stats = MapStats()
 
@@ -337,6 +351,7 @@ class ForcePipeline:
         def ops():
             self.kinematics.ops()
             fs.ops(self.kinematics.frames, lists)
+            self._surface_ops()
             fs.download()
 
         self.launcher.run(("compute", fs.slices, fs.link_slices, lists), ops)
@@ -360,6 +375,7 @@ class ForcePipeline:
         def ops():
             self._ingest_ops(steps, split)
             fs.ops(self.kinematics.frames, lists)  # the frames at q are there already
+            self._surface_ops()
             self.launcher.d2h(self.counts_host, self.ctx.counts)
             fs.download()
 
@@ -367,6 +383,10 @@ class ForcePipeline:
         self.launcher.sync()
         self._read_stats(t0, split)
         return fs.result(dt, {"cycle": time.perf_counter() - t0}, self._guards, q)
+
+    def _surface_ops(self) -> None:
+        if self.surface is not None:
+            self.surface.ops(self.kinematics.frames)
 
     def _dt(self, now: float, dt: float | None) -> float:
         if dt is None:
