@@ -8,7 +8,9 @@ primitive, enclosing it). Per frame, two stages:
 - ``map``: kmovel's ``ingest`` (uint16 depth frame in: deprojection, cropping to the bounds,
   self-removal, outliers, obstacle binning) vs the peers' octree update;
 - ``distance``: kmovel's ``compute`` (every link's wrench and the closest pair, on vertices
-  sampled over the capsules) vs one distance query per capsule.
+  sampled over the capsules, then the distance exact to the capsules) vs one distance query
+  per capsule. ``surface`` (kmovel only, part of ``distance``): the surface-distance stage
+  alone (:mod:`kmovel.core.surface_distance`), timed again on the same inputs.
 
 Peers:
 
@@ -24,9 +26,11 @@ The peers get the frame's points already in the base frame, cropped to the bound
 the robot filtered out as kmovel removes it (within padding of a removal vertex at the first
 frame's joints), prepared once and not timed: MoveIt does that in its self-filter before
 the map; kmovel's ``map`` stage includes all of it (and the outlier filter).
-Minimum distances: kmovel's is vertex to voxel centre, the peers' capsule to occupied leaf
-box, so they differ by up to half a voxel diagonal plus the vertex spacing; the check is
-agreement within one voxel.
+Minimum distances: kmovel's is from the capsules (the primitives its vertices sample) to the
+voxel centres less half a voxel diagonal (at most (√3 - 1)/2 voxel below the exact capsule
+to box distance), the peers' capsule to occupied leaf box (an octree's boxes, not kmovel's
+grid); the check is agreement within one voxel. ``kmovel_vertex`` is the vertex to voxel
+centre distance the force sum gives (what kmovel reported before the surface stage).
 """
 
 from __future__ import annotations
@@ -102,9 +106,9 @@ def run(
 ) -> dict:
     """Time kmovel and each peer on ``n_frames`` repeats of the benchmark frame; JSON doc.
 
-    ``n_vertices``: kmovel's vertices over the capsules. Its distance is to the nearest
-    vertex, so at short range it exceeds the capsule's by up to about
-    sqrt(d² + (s/2)²) - d for vertex spacing s (2468 vertices: s ≈ 45 mm).
+    ``n_vertices``: kmovel's vertices over the capsules. Its vertex distance exceeds the
+    capsule's at short range by up to about sqrt(d² + (s/2)²) - d for vertex spacing s
+    (2468 vertices: s ≈ 45 mm); the surface stage makes it the capsules' own.
     """
     from kmovel.bench.force_bench import bench_settings, joint_path, machine_info
     from kmovel.bench.scene import bench_frame
@@ -118,7 +122,7 @@ def run(
     depth, q0, scene = bench_frame(chain, settings.robot.tool)
     capsules = link_capsules("irb1600", settings.robot.tool)
     model = primitives_vertex_model(capsules, settings.robot.n_vertices, "irb1600")
-    pipe = ForcePipeline(settings, "cpu", force_model=model)
+    pipe = ForcePipeline(settings, "cpu", force_model=model, force_surface=capsules)
     frame = SensorFrame("kinect0", 0.0, scene.sensor_to_base, depth=depth)
     qs = joint_path(q0, n_frames + 2)
     fk = [chain.link_frames(q) for q in qs]
@@ -136,11 +140,17 @@ def run(
         q = qs[k + 2]
         _, w, c = _timed(lambda q=q: pipe.ingest([frame], q))
         res, w2, c2 = _timed(lambda q=q: pipe.compute(q, 0.004))
+        vertex, w3, c3 = _surface_alone(pipe, q)
         if k >= 0:
             record("kmovel", k, "map", w, c)
             record("kmovel", k, "distance", w2, c2)
+            record("kmovel", k, "surface", w3, c3)
             mins["kmovel"] = float(res.min_distance)
-    log(f"kmovel: {pipe.stats.n_obstacle} obstacle voxels, d_min {mins['kmovel'] * 1e3:.1f} mm")
+            mins["kmovel_vertex"] = vertex
+    log(
+        f"kmovel: {pipe.stats.n_obstacle} obstacle voxels, d_min {mins['kmovel'] * 1e3:.1f} mm "
+        f"(vertex to voxel centre {mins['kmovel_vertex'] * 1e3:.1f} mm)"
+    )
     if "moveit" in peers:
         mins["moveit"] = _moveit(pts, origin, capsules, fk, voxel_size, n_frames, record, log)
     if "coal" in peers:
@@ -148,6 +158,24 @@ def run(
     doc = summarise(rows, mins, voxel_size, len(pts), n_frames, machine_info(["cpu"]))
     doc["kmovel_vertices"] = int(n_vertices)
     return doc
+
+
+def _surface_alone(pipe, q) -> tuple[float, float, float]:
+    """The vertex distance at ``q`` (a compute without the surface stage), then the stage
+    alone on those very inputs, timed: (vertex d_min, wall s, cpu s)."""
+    stage = pipe.surface
+    pipe.surface = None
+    try:
+        vertex = float(pipe.compute(q, 0.004).min_distance)
+    finally:
+        pipe.surface = stage
+
+    def alone():
+        stage.ops(pipe.kinematics.frames)
+        pipe.launcher.sync()
+
+    _, w, c = _timed(alone)
+    return vertex, w, c
 
 
 def _moveit(pts, origin, capsules, fk, vs, n_frames, record, log) -> float:
@@ -247,6 +275,8 @@ def summarise(rows, mins, vs, n_points, n_frames, machine) -> dict:
         row["per_frame"] = round(tot_peer / tot_k, 1)
         row["d_min_diff_mm"] = round((mins["kmovel"] - mins[name]) * 1e3, 2)
         row["d_min_within_voxel"] = bool(abs(mins["kmovel"] - mins[name]) <= vs)
+        if "kmovel_vertex" in mins:
+            row["d_min_vertex_diff_mm"] = round((mins["kmovel_vertex"] - mins[name]) * 1e3, 2)
         ratios.append(row)
     return {
         "machine": {**machine, "clock": "thread (cpu_*) and wall"},
@@ -273,12 +303,18 @@ def format_table(doc: dict) -> str:
         lines.append(
             f"{s['pipeline']:8s} {s['stage']:9s} {s['cpu_p50_ms']:11.2f} {s['wall_p50_ms']:12.2f}"
         )
-    lines += ["", "peer / kmovel (cpu p50): map, distance, per frame; d_min kmovel - peer"]
+    lines += [
+        "",
+        "peer / kmovel (cpu p50): map, distance, per frame; d_min kmovel - peer "
+        "(surface; the vertex distance in brackets)",
+    ]
     for r in doc["ratios"]:
         m, d = r.get("map", float("nan")), r.get("distance", float("nan"))
+        vertex = r.get("d_min_vertex_diff_mm")
         lines.append(
             f"{r['peer']:8s} {m:7.1f}x {d:7.1f}x {r['per_frame']:7.1f}x   "
             f"{r['d_min_diff_mm']:+.2f} mm "
-            f"({'within' if r['d_min_within_voxel'] else 'NOT within'} one voxel)"
+            + ("" if vertex is None else f"[{vertex:+.2f} mm] ")
+            + f"({'within' if r['d_min_within_voxel'] else 'NOT within'} one voxel)"
         )
     return "\n".join(lines)
