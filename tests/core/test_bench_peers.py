@@ -48,9 +48,18 @@ def test_summary_ratios_and_distance_check():
     assert "NOT within one voxel" in peers.format_table(doc)
 
 
-def test_one_frame_against_coal_agrees_within_a_voxel_with_dense_vertices():
+@pytest.mark.parametrize("n_vertices", [2468, 12000])
+def test_one_frame_against_coal_agrees_within_a_voxel(n_vertices):
+    """The surface stage's distance agrees with coal's capsule-to-box within one voxel at
+    the seed's vertex count too (the vertex distance alone was 11 mm off there)."""
     pytest.importorskip("coal")
-    doc = peers.run(1, peers=("coal",), n_vertices=12000, log=lambda m: None)
+    doc = peers.run(1, peers=("coal",), n_vertices=n_vertices, log=lambda m: None)
     (r,) = doc["ratios"]
     assert r["d_min_within_voxel"], r
-    assert {s["stage"] for s in doc["stages"]} == {"map", "distance"}
+    mins = doc["min_distance_m"]
+    assert mins["kmovel"] < mins["kmovel_vertex"]
+    assert {(s["pipeline"], s["stage"]) for s in doc["stages"]} >= {
+        ("kmovel", "map"),
+        ("kmovel", "distance"),
+        ("kmovel", "surface"),
+    }

@@ -9,6 +9,7 @@ Warp on ``cpu`` or ``cuda``. The pipeline is a composition of stages, each in it
   :mod:`~kmovel.core.map25`) — frames -> occupied voxels -> obstacles;
 - :mod:`kmovel.core.removal` — robot self-removal and outliers;
 - :mod:`kmovel.core.force_stage` — obstacle bins, force sums, per-link reduction, offset;
+- :mod:`kmovel.core.surface_distance` — the link distances exact to the link surface;
 - :mod:`kmovel.core.guard_stage` — self-collision, circular fields, the offset's guards.
 
 Every buffer is allocated in ``__init__``/``update_settings`` (and grown only if a frame
@@ -29,7 +30,8 @@ Stages of a call (seed paper D Algorithm 1, paper E Algorithm 3):
 3. flag voxels within ``robot.padding`` of a robot vertex, drop voxels with too few
    non-robot neighbours, collect the obstacle points and bin them;
 4. (compute) place the force vertex model at q, sum the force law over the obstacles within
-   r_max per vertex (bins and vertices far from every obstacle are skipped), reduce per link.
+   r_max per vertex (bins and vertices far from every obstacle are skipped), reduce per link,
+   then make the links' distances exact to their surface primitives (built-in robots).
 
 The math is documented in :mod:`kmovel.core.voxel_map` and :mod:`kmovel.core.forces`.
 """
