@@ -165,10 +165,12 @@ def _surface_alone(pipe, q) -> tuple[float, float, float]:
     alone on those very inputs, timed: (vertex d_min, wall s, cpu s)."""
     stage = pipe.surface
     pipe.surface = None
+    pipe.launcher.drop_graphs()  # another launch sequence under the same call name
     try:
         vertex = float(pipe.compute(q, 0.004).min_distance)
     finally:
         pipe.surface = stage
+        pipe.launcher.drop_graphs()
 
     def alone():
         stage.ops(pipe.kinematics.frames)
