@@ -110,6 +110,9 @@ def _settings_doc(n_sensors: int, config: str, device: str, host: str, zenoh_ep:
 
     n, vs = CONFIGS[config]
     s = bench_settings(n, vs).model_dump(mode="json")
+    # the bench pose holds the tool ~18 mm (link surface) from the bottle: OK replies need a
+    # stop distance below that
+    s["safety"]["stop_distance"] = 0.010
     T = Scene().sensor_to_base.tolist()
     s["sensors"] = [{"id": f"s{i}", "sensor_to_base": T} for i in range(n_sensors)]
     s["device"] = device
