@@ -69,6 +69,9 @@ def make_runtime(make_settings, pipeline, ingest_pipeline):
     built = []
 
     def make(gated=False, **sections):
+        # the bench pose holds the tool ~15 mm (link surface distance) from the bottle, below
+        # the default stop distance: these tests of the map's timing want OK replies there
+        sections["safety"] = {"stop_distance": 0.010, **sections.get("safety", {})}
         s = make_settings(**sections)
         pipeline.update_settings(s)
         ing = GatedIngest(ingest_pipeline) if gated else ingest_pipeline
@@ -297,7 +300,7 @@ def test_a_patch_is_prepared_on_a_spare_while_maps_go_on(
     from kmovel.core.pipeline import ForcePipeline
 
     depth, q, intr, T = scene
-    s = make_settings(sensors=[sensor_at(T)])
+    s = make_settings(sensors=[sensor_at(T)], safety={"stop_distance": 0.010})  # as make_runtime
     pipeline.update_settings(s)
     spare = GatedPrepare(ForcePipeline(s, device="cpu"))
     made = []

@@ -52,6 +52,12 @@ def test_one_cycle_gives_every_scene_topic(make_settings, pipeline, obstacle, q_
     assert event.message == "OK NONE"
     (pair,) = by_topic["/kmovel/closest"]
     a, b = (np.array([p.x, p.y, p.z]) for p in pair.entities[0].lines[0].points)
-    assert abs(np.linalg.norm(a - b) * 1000 - reply.min_distance_mm) < 1.0
+    # the line joins the closest vertex and its voxel; the reply's distance is the link
+    # surface's (kmovel.core.surface_distance): never longer, shorter by at most the vertex
+    # covering radius plus a voxel
+    length = np.linalg.norm(a - b) * 1000
+    assert reply.min_distance_mm <= length + 1e-3
+    slack = pipeline.surface.rho.max() + pipeline.bounds.voxel_size
+    assert length - reply.min_distance_mm <= 1000 * slack
     obstacles = np.frombuffer(by_topic["/kmovel/obstacles"][0].data, "<f4").reshape(-1, 3)
     assert np.isclose(np.linalg.norm(obstacles - b, axis=1).min(), 0.0)  # b is a map voxel

@@ -107,7 +107,7 @@ class ForcePipeline:
         self._description_loader = description_loader
         self._force_model = force_model
         self._force_surface = tuple(force_surface) if force_surface is not None else None
-        self._meshes_now = None
+        self._robot_meshes = None
         self._last_compute: float | None = None
         self._n_points_cap = 0
         self._stats = MapStats()
@@ -145,7 +145,7 @@ class ForcePipeline:
             self._guards = GuardStage(settings, self)
             return
         meshes = self._meshes(settings.robot)
-        self._meshes_now = meshes
+        self._robot_meshes = meshes
         self.chain = (
             meshes.chain if meshes and meshes.chain else chain_by_name(settings.robot.model)
         )
@@ -208,7 +208,7 @@ class ForcePipeline:
         self.forces = ForceStage(self.ctx, self.model, s.forces)
         # the link distances exact to the primitives the force model samples (None: a model
         # without primitives keeps the vertex distance)
-        prims = self._force_surface or surface_prims(s.robot, self._meshes_now, self._force_model)
+        prims = self._force_surface or surface_prims(s.robot, self._robot_meshes, self._force_model)
         self.surface = (
             None if not prims else SurfaceDistanceStage(self.forces, prims, s.map.voxel_size)
         )
