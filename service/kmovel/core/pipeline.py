@@ -9,6 +9,7 @@ Warp on ``cpu`` or ``cuda``. The pipeline is a composition of stages, each in it
   :mod:`~kmovel.core.map25`) — frames -> occupied voxels -> obstacles;
 - :mod:`kmovel.core.removal` — robot self-removal and outliers;
 - :mod:`kmovel.core.force_stage` — obstacle bins, force sums, per-link reduction, offset;
+- :mod:`kmovel.core.surface_distance` — the link distances exact to the link surface;
 - :mod:`kmovel.core.guard_stage` — self-collision, circular fields, the offset's guards.
 
 Every buffer is allocated in ``__init__``/``update_settings`` (and grown only if a frame
@@ -29,7 +30,8 @@ Stages of a call (seed paper D Algorithm 1, paper E Algorithm 3):
 3. flag voxels within ``robot.padding`` of a robot vertex, drop voxels with too few
    non-robot neighbours, collect the obstacle points and bin them;
 4. (compute) place the force vertex model at q, sum the force law over the obstacles within
-   r_max per vertex (bins and vertices far from every obstacle are skipped), reduce per link.
+   r_max per vertex (bins and vertices far from every obstacle are skipped), reduce per link,
+   then make the links' distances exact to their surface primitives (built-in robots).
 
 The math is documented in :mod:`kmovel.core.voxel_map` and :mod:`kmovel.core.forces`.
 """
@@ -51,6 +53,7 @@ from kmovel.core.map_sparse import SparseBrickMap, next_pow2
 from kmovel.core.maps import MapContext
 from kmovel.core.removal import RemovalStage
 from kmovel.core.staging import FrameStaging, check_frame
+from kmovel.core.surface_distance import SurfaceDistanceStage, surface_prims
 from kmovel.core.types import CycleResult, MapStats, SensorFrame, VertexModel
 from kmovel.core.voxel_map import Bounds
 from kmovel.errors import ConfigError
@@ -73,6 +76,9 @@ class ForcePipeline:
     force_model : a :class:`VertexModel` to sum the forces on instead of the one
         ``settings.robot`` names (benchmarks against other geometry); self-removal keeps
         the settings' model
+    force_surface : the primitives ``force_model`` was sampled on: the link distances are
+        then exact to them (:mod:`kmovel.core.surface_distance`), as for the built-in
+        robots; without, a handed-in model keeps the vertex distance
     """
 
     def __init__(
@@ -84,6 +90,7 @@ class ForcePipeline:
         mesh_loader=None,
         description_loader=None,
         force_model: VertexModel | None = None,
+        force_surface=None,
     ):
         import warp as wp
 
@@ -99,6 +106,8 @@ class ForcePipeline:
         self._mesh_loader = mesh_loader
         self._description_loader = description_loader
         self._force_model = force_model
+        self._force_surface = tuple(force_surface) if force_surface is not None else None
+        self._robot_meshes = None
         self._last_compute: float | None = None
         self._n_points_cap = 0
         self._stats = MapStats()
@@ -136,6 +145,7 @@ class ForcePipeline:
             self._guards = GuardStage(settings, self)
             return
         meshes = self._meshes(settings.robot)
+        self._robot_meshes = meshes
         self.chain = (
             meshes.chain if meshes and meshes.chain else chain_by_name(settings.robot.model)
         )
@@ -196,6 +206,12 @@ class ForcePipeline:
         self.map = backend(self.ctx, xforms_of)
         self.removal = RemovalStage(self.ctx, self.removal_model)
         self.forces = ForceStage(self.ctx, self.model, s.forces)
+        # the link distances exact to the primitives the force model samples (None: a model
+        # without primitives keeps the vertex distance)
+        prims = self._force_surface or surface_prims(s.robot, self._robot_meshes, self._force_model)
+        self.surface = (
+            None if not prims else SurfaceDistanceStage(self.forces, prims, s.map.voxel_size)
+        )
         self.kinematics = DeviceKinematics(L, self.chain, self.model.n_frames)
         self._stats = MapStats()
 
@@ -337,6 +353,7 @@ class ForcePipeline:
         def ops():
             self.kinematics.ops()
             fs.ops(self.kinematics.frames, lists)
+            self._surface_ops()
             fs.download()
 
         self.launcher.run(("compute", fs.slices, fs.link_slices, lists), ops)
@@ -360,6 +377,7 @@ class ForcePipeline:
         def ops():
             self._ingest_ops(steps, split)
             fs.ops(self.kinematics.frames, lists)  # the frames at q are there already
+            self._surface_ops()
             self.launcher.d2h(self.counts_host, self.ctx.counts)
             fs.download()
 
@@ -367,6 +385,10 @@ class ForcePipeline:
         self.launcher.sync()
         self._read_stats(t0, split)
         return fs.result(dt, {"cycle": time.perf_counter() - t0}, self._guards, q)
+
+    def _surface_ops(self) -> None:
+        if self.surface is not None:
+            self.surface.ops(self.kinematics.frames)
 
     def _dt(self, now: float, dt: float | None) -> float:
         if dt is None:
