@@ -19,6 +19,7 @@ Regenerate only on purpose (an intended change of results), in its own commit.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -151,7 +152,17 @@ def demo_session(scenario: str, path: Path) -> None:
     near 0.5-1.3 MB (640x480 frames are ~100 KB each after zstd); the service ingests every
     frame the camera renders, so frames are not decimated."""
     cmd = [sys.executable, "-m", "kmovel.cli", "demo", "--scenario", scenario, "--width", "128"]
-    subprocess.run([*cmd, "--record", str(path)], check=True)
+    summary = path.with_suffix(".json")
+    try:
+        rc = subprocess.run([*cmd, "--record", str(path), "--json", str(summary)]).returncode
+        result = json.loads(summary.read_text())
+    finally:
+        summary.unlink(missing_ok=True)
+    # A demo that the service STOPs short of its goal exits 1 and is still a faithful
+    # recording; one that touches an obstacle, or fails otherwise, is not.
+    stopped = rc == 1 and result.get("service_stops", 0) > 0
+    if result.get("collided") or not (rc == 0 or stopped):
+        raise SystemExit(f"{path.name}: demo {scenario} failed (exit {rc}): {result}")
 
 
 def main() -> None:
