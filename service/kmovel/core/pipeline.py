@@ -37,6 +37,7 @@ The math is documented in :mod:`kmovel.core.voxel_map` and :mod:`kmovel.core.for
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,6 +55,15 @@ from kmovel.core.staging import FrameStaging, check_frame
 from kmovel.core.types import CycleResult, MapStats, SensorFrame, VertexModel
 from kmovel.core.voxel_map import Bounds
 from kmovel.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class InsertedFrames:
+    """Frames :meth:`ForcePipeline.insert_frames` put in the map ahead of their joints."""
+
+    steps: list
+    early: bool  # the device inserts ran (sparse map); else only the host half did
+    seconds: float
 
 
 class ForcePipeline:
@@ -108,6 +118,7 @@ class ForcePipeline:
         self.n_table_builds = 0
         self.n_ingests = 0  # ingest and cycle calls (a pipeline that only loads maps: none)
         self._table_ids: dict[int, tuple] = {}
+        self._inserted: InsertedFrames | None = None  # frames inserted ahead of their joints
         self.settings = None
         self.update_settings(settings)
 
@@ -129,6 +140,7 @@ class ForcePipeline:
         from kmovel.core.kinematics import chain_by_name
 
         old, self.settings = self.settings, settings
+        self._inserted = None  # frames inserted ahead under other settings are not completed
         if old is not None and self._same_buffers(old, settings, frames):
             self.staging.sensor_cfg = {s.id: s for s in settings.sensors}
             self.forces.configure(settings.forces, self.bounds.voxel_size)
@@ -182,6 +194,7 @@ class ForcePipeline:
         s, L = self.settings, self.launcher
         self._n_points_cap = pts_cap
         self.n_allocations += 1
+        self._inserted = None
         self._table_ids = {}
         L.forget_commands()
         L.drop_graphs()
@@ -224,6 +237,14 @@ class ForcePipeline:
         Returns ``(steps, key)``: one staged frame per input frame, and a key that names the
         launch sequence (equal keys: equal launches, so a graph can be replayed).
         """
+        steps, key = self._plan_frames(frames)
+        self.kinematics.stage(q)
+        self.forces.new_map()
+        return steps, key
+
+    def _plan_frames(self, frames) -> tuple[list, tuple]:
+        """The part of :meth:`_plan_ingest` that needs no joints."""
+        self._inserted = None  # any ingest discards frames inserted ahead of their joints
         frames = list(frames)
         self.n_ingests += 1
         need = sum(check_frame(f) for f in frames)
@@ -231,8 +252,6 @@ class ForcePipeline:
             self._allocate(next_pow2(need))
         if self.staging.stage_transforms(frames):
             self.launcher.drop_graphs()
-        self.kinematics.stage(q)
-        self.forces.new_map()
         steps, key = [], [self.map.representation, len(frames)]
         for slot, f in enumerate(frames):
             st, new = self.staging.stage(slot, f)
@@ -245,6 +264,73 @@ class ForcePipeline:
                 self.n_table_builds += 1
             steps.append(st)
         return steps, tuple(key)
+
+    # --- split ingest: the frames now, the robot once its joints are known ---------------
+
+    def insert_frames(self, frames: list[SensorFrame]) -> InsertedFrames:
+        """The part of :meth:`ingest` that needs no joints, ahead of them: check and stage
+        the frames, build their tables and, on the sparse map, deproject and insert them.
+
+        :meth:`finish_ingest` with the joints then completes the map exactly as
+        ``ingest(frames, q)`` does (bit for bit: the same kernels on the same inputs; the
+        robot's placement only moves before the inserts, which never read it). A service
+        cannot remove the robot before it knows where the robot is; this lets it do all
+        the rest while it waits. Any other ingest in between discards the inserted frames.
+        On the Map2.5 backend (self-removal per sensor grid) only the host half runs here.
+        """
+        t0 = time.perf_counter()
+        steps, _ = self._plan_frames(frames)
+        early = self.map.representation == "sparse"
+        if early:  # eager: a split ingest is not a replayed sequence
+            self.launcher.run(None, lambda: self._insert_ops(steps))
+            self.launcher.sync()
+        done = InsertedFrames(steps, early, time.perf_counter() - t0)
+        self._inserted = done
+        return done
+
+    def finish_ingest(self, inserted: InsertedFrames, q: np.ndarray) -> MapStats:
+        """Complete the map of :meth:`insert_frames` (``inserted``: what it returned) with
+        the robot at ``q``: self-removal, outliers, obstacle binning. Raises ``ValueError``
+        when another ingest came in between (those frames are no longer in the map)."""
+        if inserted is None or inserted is not self._inserted:
+            raise ValueError("these frames are no longer inserted: ingest them again")
+        self._inserted = None
+        t0 = time.perf_counter()
+        self.kinematics.stage(q)
+        self.forces.new_map()
+        split: dict = {}
+        steps, early = inserted.steps, inserted.early
+
+        def ops():
+            if early:
+                self._robot_ops()
+                t1 = time.perf_counter()
+                self.map.finish(self.removal)
+                t2 = time.perf_counter()
+                self.forces.bin_obstacles()
+                split.update(robot=t1 - t0, insert=inserted.seconds, clean=t2 - t1, bin_start=t2)
+            else:
+                self._ingest_ops(steps, split)
+            self.launcher.d2h(self.counts_host, self.ctx.counts)
+
+        self.launcher.run(None, ops)
+        self.launcher.sync()
+        return self._read_stats(t0, split)
+
+    def _insert_ops(self, steps: list) -> None:
+        """Device half of the inserts (sparse map: they read nothing of the robot)."""
+        L, c = self.launcher, self.ctx
+        self.map.begin()
+        c.counts.zero_()
+        self.staging.upload_transforms()
+        for st in steps:
+            L.h2d(st.arr, st.host, st.n)
+            self.map.insert(st, self.removal)
+
+    def _robot_ops(self) -> None:
+        """Device half: the link frames at the staged q, the removal vertices placed and binned."""
+        self.kinematics.ops()
+        self.removal.place_and_bin(self.kinematics.frames)
 
     def _ingest_ops(self, steps: list, split: dict) -> None:
         """Device half of ingest (no host reads on CUDA: capturable as a graph)."""
