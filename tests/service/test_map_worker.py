@@ -53,6 +53,15 @@ class GatedIngest:
         self.qs.append(np.array(q))
         return self._inner.ingest(frames, q)
 
+    def finish_ingest(self, inserted, q):  # the joints' half of a split ingest: the same
+        self.entered.set()
+        assert self.gate.wait(30.0), "the test never opened the gate"
+        if self.fail:
+            self.fail = False
+            raise RuntimeError("ingest failed")
+        self.qs.append(np.array(q))
+        return self._inner.finish_ingest(inserted, q)
+
     def __getattr__(self, name):
         return getattr(self._inner, name)
 
@@ -293,7 +302,8 @@ def test_a_patch_is_prepared_on_a_spare_while_maps_go_on(
 ):
     """With a spare pipeline, the tables of a PATCHed pose are built beside the maps: while
     they are, new frames still become maps (under the current pose) and the replies stay
-    OK; then the settings and the prepared spare come in together."""
+    OK; then the settings and the prepared spare come in together. The spare is built at
+    start (not while replies run), its tables when the PATCH asks for them."""
     from kmovel.core.pipeline import ForcePipeline
 
     depth, q, intr, T = scene
@@ -310,6 +320,7 @@ def test_a_patch_is_prepared_on_a_spare_while_maps_go_on(
     rt = Runtime(s, pipeline=pipeline, ingest_pipeline=ingest_pipeline, merge_window=0.0,
                  clock=clock.mono, wall_clock=clock.wall, spare_factory=factory)  # fmt: skip
     try:
+        assert made == [s] and rt.map_worker._spare is spare  # built with the runtime
         rt.submit_frame(depth_frame(clock, depth, intr, T, 1))
         assert rt.cycle(joints(1, q)).status == Status.OK
         rt.map_sync = False
@@ -331,7 +342,7 @@ def test_a_patch_is_prepared_on_a_spare_while_maps_go_on(
             r = rt.cycle(joints(seq, q))
             assert r.status == Status.OK and r.frame_age_ms == 0  # a fresh map, old pose
             assert rt.settings is s and rt._map.settings is s
-        assert worker.pipeline is ingest_pipeline and made == [new]
+        assert worker.pipeline is ingest_pipeline and made == [s]  # no second build
         spare.gate.set()
         assert worker.catch_up(timeout=30.0)
         assert rt.cycle(joints(4, q)).status == Status.OK

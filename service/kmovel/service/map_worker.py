@@ -20,7 +20,17 @@ it; removing it at the previous request's joints leaves its surface in the map (
 no-obstacle demo then stops at 4 mm). Until such a request arrives no map of that frame is
 built (at 250 Hz: at most one controller period); only the very first map of a service
 uses the latest request before the frame (a lone first request must not wait for frames
-that keep arriving).
+that keep arriving). Meanwhile the worker does what needs no joints: it inserts the frames
+into the map (``ForcePipeline.insert_frames``), so that the request's joints leave only the
+robot removal, the outliers and the binning (``finish_ingest``; the same map, bit for bit).
+That is what makes the first map of a service come within the first reply's budget
+(``FIRST_REPLY_BUDGET``); a first reply whose map is not ready by then holds.
+
+Nothing is built for the first time on the way to a map: :meth:`MapWorker.prepare` (at
+start, and for every settings change that needs new tables) warms the pipeline on frames
+with content, so every kernel has run once and the first real map costs what the next ones
+cost. With a ``spare_factory`` the spare pipeline is built at start too (a pipeline built
+while replies run holds the interpreter for milliseconds at a time).
 
 Frames of several sensors are fused into one map per update (the backends rebuild the map
 from all frames of a call). When one sensor's frame arrives the worker waits up to
@@ -39,6 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kmovel.core.types import SensorFrame
 from kmovel.protocol.messages import Reason
 from kmovel.service.frame_intake import posed, prepare_sensors, scene_consistent
 from kmovel.service.plausibility import check_payload
@@ -51,6 +62,18 @@ MERGE_WINDOW = 0.012
 JOINTS_RING = 512
 #: The longest real time a first cycle waits for the first map (s).
 MAX_FIRST_WAIT = 1.0
+#: A cycle that waits for the first map replies this soon after its request arrived (s):
+#: with that map if it came in time, else with the HOLD of the frames at hand.
+FIRST_REPLY_BUDGET = 0.010
+#: Of that budget, what the reply needs after the map came: load, forces, guards (s).
+FIRST_REPLY_COMPUTE = 0.004
+
+
+def first_map_wait_until(t_recv: float, deadline: float) -> float:
+    """Until when (service clock) a cycle whose request arrived at ``t_recv`` may wait for
+    the first map: its reply must leave within ``FIRST_REPLY_BUDGET`` (and before its
+    ``deadline``), so the wait ends early enough to compute on the map that came."""
+    return min(t_recv + FIRST_REPLY_BUDGET, deadline) - FIRST_REPLY_COMPUTE
 
 
 @dataclass(frozen=True)
@@ -181,6 +204,8 @@ class MapWorker:
         self._spare = None  # the pipeline not in use (after the first swap)
         self._spare_job: _SpareJob | None = None
         self.n_swaps = 0
+        self._ahead = None  # (settings, slots, pipeline, InsertedFrames): no joints yet
+        self.n_inserted_ahead = 0  # maps whose frames were inserted before their joints
 
     # ------------------------------------------------------------------------ lifecycle
     def start(self) -> MapWorker:
@@ -204,9 +229,16 @@ class MapWorker:
             return 0.0
         if self.pipeline.settings != settings:
             self.pipeline.update_settings(settings)
-        prepare_sensors(self.pipeline, settings, self.runtime.chain)
+        self._prepare_tables(self.pipeline, settings)
         self._prepared = settings
+        if self._spare_factory is not None and self._spare is None and self._spare_job is None:
+            self._spare = self._spare_factory(settings)  # prepared when a PATCH needs it
         return time.perf_counter() - t0
+
+    def _prepare_tables(self, pipeline, settings) -> None:
+        """The per-sensor tables of ``settings``, then one warm map (see :func:`warm_up`)."""
+        prepare_sensors(pipeline, settings, self.runtime.chain)
+        warm_up(pipeline, settings, self.runtime.chain)
 
     def wake(self) -> None:
         """New frames, joints or settings: look again."""
@@ -303,7 +335,7 @@ class MapWorker:
             old = self._prepared
             p.update_settings(settings)
             if old is None or settings.sensors != old.sensors or settings.map != old.map:
-                prepare_sensors(p, settings, rt.chain)
+                self._prepare_tables(p, settings)
         except Exception:
             log.exception("new settings could not be applied; keeping the old ones")
             rt._drop_pending(settings)
@@ -348,7 +380,7 @@ class MapWorker:
             p = spare if spare is not None else self._spare_factory(job.settings)
             if p.settings != job.settings:
                 p.update_settings(job.settings)
-            prepare_sensors(p, job.settings, self.runtime.chain)
+            self._prepare_tables(p, job.settings)
             job.pipeline = p
         except Exception:
             log.exception("new settings could not be applied; keeping the old ones")
@@ -397,19 +429,42 @@ class MapWorker:
             # rather than a first reply that waits for a request after a frame while the
             # frames keep coming.
             q = rt._joints.latest()
-        if q is None:
-            return None  # no request since the frame: the next one wakes the worker
         frames = [posed(sl, c) for sl, c in zip(slots, settings.sensors, strict=True)]
+        ahead = self._inserted_ahead(settings, slots)
+        if q is None:
+            # no request since the frame: the next one wakes the worker, which then only
+            # has to remove the robot from the frames inserted now
+            if ahead is None:
+                inserted = self.pipeline.insert_frames(frames)
+                self._ahead = (settings, slots, self.pipeline, inserted)
+            return None
         ok, scene, why = scene_consistent(self.pipeline, frames, settings.sensors, q)
         if not ok:
             return MapState(
                 **base, verdict=int(Reason.SCENE_INCONSISTENT), scene=scene, reject=why, q=q
             )
         t0 = time.perf_counter()
-        stats = self.pipeline.ingest(frames, q)
+        self._ahead = None
+        if ahead is not None:
+            stats = self.pipeline.finish_ingest(ahead, q)
+            self.n_inserted_ahead += 1
+        else:
+            stats = self.pipeline.ingest(frames, q)
         points = self.pipeline.export_obstacles()
         dt = time.perf_counter() - t0
+        if ahead is not None:
+            dt += ahead.seconds  # the map's cost, wherever it was paid
         return MapState(**base, points=points, stats=stats, ingest_s=dt, q=q, scene=scene)
+
+    def _inserted_ahead(self, settings, slots):
+        """The frames of exactly these slots inserted ahead into the ingest pipeline under
+        these settings, if they still are (else None)."""
+        a = self._ahead
+        if a is None or a[0] is not settings or a[2] is not self.pipeline:
+            return None
+        if len(a[1]) != len(slots) or any(x is not y for x, y in zip(a[1], slots, strict=True)):
+            return None
+        return a[3]
 
     def _valid_fraction(self, slot, cfg, settings):
         """The slot's valid fraction under ``settings`` (None: not plausible under them):
@@ -455,3 +510,42 @@ def _with_generation(state: MapState, generation: int) -> MapState:
     from dataclasses import replace
 
     return replace(state, generation=generation)
+
+
+def warm_frames(settings) -> list[SensorFrame]:
+    """One depth frame per configured sensor of its configured size that puts voxels in the
+    map: a plane facing the sensor through the map's centre (range limits permitting)."""
+    lo = np.asarray(settings.map.origin, dtype=np.float64)
+    centre = lo + 0.5 * np.asarray(settings.map.size, dtype=np.float64)
+    frames = []
+    for c in settings.sensors:
+        T = np.asarray(c.sensor_to_base, dtype=np.float64)
+        z = float((centre - T[:3, 3]) @ T[:3, 2])  # the centre's depth along the optical axis
+        z = min(max(z, c.min_range), c.max_range)
+        i = c.intrinsics
+        depth = np.full((i.height, i.width), np.uint16(round(z * 1000.0)), dtype=np.uint16)
+        depth[::7, ::5] = 0  # invalid readings, as every camera has
+        frames.append(SensorFrame(c.id, 0.0, T, depth=depth, intrinsics=(i.fx, i.fy, i.cx, i.cy)))
+    return frames
+
+
+def warm_up(pipeline, settings, chain) -> None:
+    """Run the map's whole path once on frames with content (:func:`warm_frames`), both as
+    one ingest and split around the joints, and the scene check, so that every kernel and
+    code path a real map takes has run once (the first launch of a kernel with work to do
+    records its command; numpy's first calls allocate): the first real map then costs what
+    the following ones do. The pipeline's map is not used afterwards: the next ingest
+    rebuilds it from its own frames alone."""
+    if not hasattr(pipeline, "insert_frames") or not settings.sensors:
+        return
+    q = np.asarray(chain.limits, dtype=np.float64).mean(axis=1)
+    frames = warm_frames(settings)
+    try:
+        scene_consistent(pipeline, frames, settings.sensors, q)
+        pipeline.ingest(frames, q)
+        pipeline.finish_ingest(pipeline.insert_frames(frames), q)
+        pipeline.export_obstacles()
+    except Exception:  # a warm-up is an optimisation: the real frames decide
+        log.exception("map warm-up failed (the first map may be slow)")
+    finally:
+        pipeline.reset_filter()

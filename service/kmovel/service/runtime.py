@@ -53,7 +53,8 @@ the order of every reply, with these meanings:
   the newest frame (a short ring of ``(t, q)`` on the service clock): the joints the inline
   ingest used, not those at the frame's capture stamp, which is on the sensor's clock (see
   :mod:`kmovel.service.map_worker`). No map of a frame exists before such a request; the
-  very first request waits for the first map within its deadline. The forces are
+  very first request waits for the first map, at most until its reply is due within
+  ``map_worker.FIRST_REPLY_BUDGET`` (10 ms; HOLD 1 if no map came). The forces are
   computed at each request's own joints.
 * Settings requested by a PATCH are prepared by the worker (tables for the new poses and
   frame sizes) and swapped in, at the start of a cycle, together with the first map built
@@ -102,7 +103,13 @@ from kmovel.service.cycle_state import Cycle as _Cycle
 from kmovel.service.cycle_state import state as _state
 from kmovel.service.fairness import FairLock
 from kmovel.service.frame_intake import is_rigid, posed, prepare_sensors, scene_consistent
-from kmovel.service.map_worker import MERGE_WINDOW, JointsRing, MapState, MapWorker
+from kmovel.service.map_worker import (
+    MERGE_WINDOW,
+    JointsRing,
+    MapState,
+    MapWorker,
+    first_map_wait_until,
+)
 from kmovel.service.metrics import Metrics
 from kmovel.service.plausibility import FreezeDetector, check_payload
 from kmovel.service.trust import SensorTrust, sensor_key
@@ -693,7 +700,8 @@ class Runtime:
             # deadline) rather than answer HOLD 1 with the frames at hand.
             deadline = ctx.t_recv + DEADLINE_SHARE * s.controller.cycle_timeout
             after = 0 if self._map is None else self._map.generation
-            self.map_worker.wait_published(self.clock, deadline - FIRST_MAP_MARGIN, after)
+            until = first_map_wait_until(ctx.t_recv, deadline - FIRST_MAP_MARGIN)
+            self.map_worker.wait_published(self.clock, until, after)
             slots, m = self._map_slots(s)
             ages = [None if sl is None else now - sl.received + sl.latency for sl in slots]
             ctx.frame_age = max((a for a in ages if a is not None), default=None)
