@@ -76,6 +76,10 @@ def first_map_wait_until(t_recv: float, deadline: float) -> float:
     return min(t_recv + FIRST_REPLY_BUDGET, deadline) - FIRST_REPLY_COMPUTE
 
 
+#: ``MapWorker._build``: these frames wait for the settings the spare is being prepared for.
+_FOR_NEWER = object()
+
+
 @dataclass(frozen=True)
 class MapState:
     """One published map, or the verdict that the frames at hand give none.
@@ -205,6 +209,7 @@ class MapWorker:
         self._spare_job: _SpareJob | None = None
         self.n_swaps = 0
         self._ahead = None  # (settings, slots, pipeline, InsertedFrames): no joints yet
+        self._warm_pending = False  # prepare() asks the worker's thread for a warm map
         self.n_inserted_ahead = 0  # maps whose frames were inserted before their joints
 
     # ------------------------------------------------------------------------ lifecycle
@@ -229,8 +234,13 @@ class MapWorker:
             return 0.0
         if self.pipeline.settings != settings:
             self.pipeline.update_settings(settings)
-        self._prepare_tables(self.pipeline, settings)
+        prepare_sensors(self.pipeline, settings, self.runtime.chain)
         self._prepared = settings
+        # The warm map runs on the worker's own thread, first thing: numpy's buffers come
+        # from a per-thread heap, and a thread's first large ones cost page faults (ms).
+        self._warm_pending = True
+        if self._thread is not None and self._thread.is_alive():
+            self.wake()
         if self._spare_factory is not None and self._spare is None and self._spare_job is None:
             self._spare = self._spare_factory(settings)  # prepared when a PATCH needs it
         return time.perf_counter() - t0
@@ -291,24 +301,32 @@ class MapWorker:
     # ----------------------------------------------------------------------------- loop
     def _run(self) -> None:
         while not self._stop.is_set():
+            self._warm_if_pending()
             self._wake.wait()
             self._wake.clear()
             if self._stop.is_set():
                 return
+            self._warm_if_pending()
             try:
                 self._update()
             except Exception:
                 log.exception("map update failed; the replies hold until a map is built")
                 self._publish_failure()
 
+    def _warm_if_pending(self) -> None:
+        if self._warm_pending:
+            self._warm_pending = False
+            warm_up(self.pipeline, self._prepared, self.runtime.chain)
+
     def _update(self) -> None:
         rt = self.runtime
         joints_seen = rt._joints.count
         settings = rt.requested_settings
+        newer = None  # settings being prepared on the spare while maps go on under these
         if settings is not self._prepared:
             if self._spare_factory is not None and self._needs_tables(settings):
                 if not self._spare_ready(settings):
-                    settings = self._prepared  # maps under the current settings meanwhile
+                    newer, settings = settings, self._prepared  # maps go on meanwhile
             elif not self._apply(settings):
                 settings = rt.settings  # refused: the current settings stay
         slots, serial, seen = self._snapshot(settings)
@@ -319,7 +337,10 @@ class MapWorker:
             # the other sensors' frames of this round are probably on their way
             self._wait(self._round_event(), self.merge_window)
             slots, serial, seen = self._snapshot(settings)
-        state = self._build(settings, slots, serial)
+        state = self._build(settings, slots, serial, newer)
+        if state is _FOR_NEWER:  # the spare's swap wakes the worker again
+            self._done(seen, settings)
+            return
         if state is None:  # no joints yet: the first valid request wakes the worker again
             self._done(seen, settings, no_joints=True, joints_seen=joints_seen)
             return
@@ -408,8 +429,12 @@ class MapWorker:
         self._wake.clear()
         return self._wake
 
-    def _build(self, settings, slots, serial) -> MapState | None:
-        """The map of these frames, or the verdict that holds the replies."""
+    def _build(self, settings, slots, serial, newer=None) -> MapState | None:
+        """The map of these frames, or the verdict that holds the replies; None: no joints
+        for them yet; ``_FOR_NEWER``: a frame checked under ``newer`` (settings whose
+        tables the spare is building) does not fit ``settings`` (a new frame size): it
+        waits for them, and the replies keep the map they have (its frames age as usual),
+        rather than hold DEGRADED for the frame being of the size they asked for."""
         rt = self.runtime
         prev = {id(sl) for sl in self._last_slots if sl is not None}
         n_new = sum(1 for sl in slots if sl is not None and id(sl) not in prev)
@@ -419,7 +444,10 @@ class MapWorker:
         if any(sl.ahead > settings.safety.max_clock_ahead for sl in slots):
             return MapState(**base, verdict=int(Reason.SENSOR_CLOCK_AHEAD))
         for sl, c in zip(slots, settings.sensors, strict=True):
-            v = self._valid_fraction(sl, c, settings)
+            for_newer = newer is not None and sl.checked and sl.checked_under is newer
+            v = self._valid_fraction(sl, c, settings, count=not for_newer)
+            if v is None and for_newer:
+                return _FOR_NEWER
             if v is None or v < c.min_valid_fraction:
                 return MapState(**base, verdict=int(Reason.DEGRADED_SENSOR_DATA))
         arrived = max(sl.received for sl in slots)  # service clock
@@ -466,14 +494,16 @@ class MapWorker:
             return None
         return a[3]
 
-    def _valid_fraction(self, slot, cfg, settings):
+    def _valid_fraction(self, slot, cfg, settings, count: bool = True):
         """The slot's valid fraction under ``settings`` (None: not plausible under them):
-        a network frame checked under other settings is checked again."""
+        a network frame checked under other settings is checked again (``count``: a
+        rejection is counted)."""
         if not slot.checked or slot.checked_under is settings:
             return slot.valid_fraction
         verdict = check_payload(slot.frame, cfg, settings.zenoh.max_points)
         if verdict.reason is not None:
-            self.runtime.reject("sensor", verdict.reason)
+            if count:
+                self.runtime.reject("sensor", verdict.reason)
             return None
         return verdict.valid_fraction
 
