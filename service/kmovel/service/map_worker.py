@@ -232,6 +232,8 @@ class MapWorker:
         t0 = time.perf_counter()
         if self._prepared is settings:
             return 0.0
+        if self._prepared is None:  # at start, before any cycle: the replies' path too
+            warm_reply(self.runtime.pipeline, self.runtime.chain)
         if self.pipeline.settings != settings:
             self.pipeline.update_settings(settings)
         prepare_sensors(self.pipeline, settings, self.runtime.chain)
@@ -577,5 +579,25 @@ def warm_up(pipeline, settings, chain) -> None:
         pipeline.export_obstacles()
     except Exception:  # a warm-up is an optimisation: the real frames decide
         log.exception("map warm-up failed (the first map may be slow)")
+    finally:
+        pipeline.reset_filter()
+
+
+def warm_reply(pipeline, chain) -> None:
+    """The reply pipeline's path once with work to do (call it before any cycle): a map
+    just off the robot loaded, the forces summed twice (the first sum on a map and the
+    ones after it differ), then an empty map and a reset filter, as at start."""
+    if pipeline is None or not hasattr(pipeline, "load_obstacles"):
+        return
+    q = np.asarray(chain.limits, dtype=np.float64).mean(axis=1)
+    try:
+        near = pipeline.robot_points(q) + np.array([0.0, 0.0, 0.05])
+        pipeline.load_obstacles(near.astype(np.float32))
+        pipeline.compute(q, 0.0)
+        pipeline.compute(q, 0.0)
+        pipeline.load_obstacles(np.zeros((0, 3), np.float32))
+        pipeline.compute(q, 0.0)
+    except Exception:  # an optimisation: the first real map decides
+        log.exception("reply warm-up failed (the first reply may be slow)")
     finally:
         pipeline.reset_filter()
