@@ -45,6 +45,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -210,6 +211,7 @@ class MapWorker:
         self.n_swaps = 0
         self._ahead = None  # (settings, slots, pipeline, InsertedFrames): no joints yet
         self._warm_pending = False  # prepare() asks the worker's thread for a warm map
+        self._helper = ThreadPoolExecutor(1, thread_name_prefix="kmovel-map-check")
         self.n_inserted_ahead = 0  # maps whose frames were inserted before their joints
 
     # ------------------------------------------------------------------------ lifecycle
@@ -225,6 +227,11 @@ class MapWorker:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self._helper.shutdown(wait=False)
+
+    def _beside(self, fn, *args) -> Future:
+        """``fn(*args)`` on the worker's helper thread (the caller goes on meanwhile)."""
+        return self._helper.submit(fn, *args)
 
     def prepare(self, settings) -> float:
         """Build the ingest pipeline's per-sensor tables for ``settings`` (at start: before
@@ -318,7 +325,7 @@ class MapWorker:
     def _warm_if_pending(self) -> None:
         if self._warm_pending:
             self._warm_pending = False
-            warm_up(self.pipeline, self._prepared, self.runtime.chain)
+            warm_up(self.pipeline, self._prepared, self.runtime.chain, self._beside)
 
     def _update(self) -> None:
         rt = self.runtime
@@ -468,20 +475,25 @@ class MapWorker:
                 inserted = self.pipeline.insert_frames(frames)
                 self._ahead = (settings, slots, self.pipeline, inserted)
             return None
-        ok, scene, why = scene_consistent(self.pipeline, frames, settings.sensors, q)
+        # The scene check (host numpy) runs beside the map's kernels (Warp, which releases
+        # the interpreter): the map of frames that fail it is built and then not published.
+        check = self._beside(scene_consistent, self.pipeline, frames, settings.sensors, q)
+        t0 = time.perf_counter()
+        self._ahead = None
+        try:
+            if ahead is not None:
+                stats = self.pipeline.finish_ingest(ahead, q)
+                self.n_inserted_ahead += 1
+            else:
+                stats = self.pipeline.ingest(frames, q)
+            points = self.pipeline.export_obstacles()
+        finally:
+            ok, scene, why = check.result()
+        dt = time.perf_counter() - t0
         if not ok:
             return MapState(
                 **base, verdict=int(Reason.SCENE_INCONSISTENT), scene=scene, reject=why, q=q
             )
-        t0 = time.perf_counter()
-        self._ahead = None
-        if ahead is not None:
-            stats = self.pipeline.finish_ingest(ahead, q)
-            self.n_inserted_ahead += 1
-        else:
-            stats = self.pipeline.ingest(frames, q)
-        points = self.pipeline.export_obstacles()
-        dt = time.perf_counter() - t0
         if ahead is not None:
             dt += ahead.seconds  # the map's cost, wherever it was paid
         return MapState(**base, points=points, stats=stats, ingest_s=dt, q=q, scene=scene)
@@ -561,19 +573,23 @@ def warm_frames(settings) -> list[SensorFrame]:
     return frames
 
 
-def warm_up(pipeline, settings, chain) -> None:
+def warm_up(pipeline, settings, chain, beside=None) -> None:
     """Run the map's whole path once on frames with content (:func:`warm_frames`), both as
-    one ingest and split around the joints, and the scene check, so that every kernel and
-    code path a real map takes has run once (the first launch of a kernel with work to do
-    records its command; numpy's first calls allocate): the first real map then costs what
-    the following ones do. The pipeline's map is not used afterwards: the next ingest
-    rebuilds it from its own frames alone."""
+    one ingest and split around the joints, and the scene check (on ``beside``'s thread:
+    ``beside(fn, *args) -> Future``, as the worker runs it), so that every kernel and code
+    path a real map takes has run once, on the threads that run it (the first launch of a
+    kernel with work to do records its command; a thread's first large numpy buffers cost
+    page faults): the first real map then costs what the following ones do. The pipeline's
+    map is not used afterwards: the next ingest rebuilds it from its own frames alone."""
     if not hasattr(pipeline, "insert_frames") or not settings.sensors:
         return
     q = np.asarray(chain.limits, dtype=np.float64).mean(axis=1)
     frames = warm_frames(settings)
     try:
-        scene_consistent(pipeline, frames, settings.sensors, q)
+        if beside is None:
+            scene_consistent(pipeline, frames, settings.sensors, q)
+        else:
+            beside(scene_consistent, pipeline, frames, settings.sensors, q).result()
         pipeline.ingest(frames, q)
         pipeline.finish_ingest(pipeline.insert_frames(frames), q)
         pipeline.export_obstacles()
