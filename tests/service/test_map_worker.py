@@ -289,12 +289,18 @@ def test_a_worker_failure_holds_8_and_the_next_frame_recovers(make_runtime, scen
 
 
 class GatedPrepare(GatedIngest):
-    """A real pipeline whose ``prepare`` (the per-sensor tables) waits for ``gate``."""
+    """A real pipeline whose preparation for new settings (the per-sensor tables: its
+    ``prepare``, or the warm map's ``insert_frames`` that builds them) waits for ``gate``."""
 
     def prepare(self, sensors=None, q=None):
         self.entered.set()
         assert self.gate.wait(30.0), "the test never opened the gate"
         return self._inner.prepare(sensors, q)
+
+    def insert_frames(self, frames):
+        self.entered.set()
+        assert self.gate.wait(30.0), "the test never opened the gate"
+        return self._inner.insert_frames(frames)
 
 
 def test_a_patch_is_prepared_on_a_spare_while_maps_go_on(

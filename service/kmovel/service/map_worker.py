@@ -255,9 +255,10 @@ class MapWorker:
         return time.perf_counter() - t0
 
     def _prepare_tables(self, pipeline, settings) -> None:
-        """The per-sensor tables of ``settings``, then one warm map (see :func:`warm_up`)."""
-        prepare_sensors(pipeline, settings, self.runtime.chain)
-        warm_up(pipeline, settings, self.runtime.chain)
+        """The per-sensor tables of ``settings`` and one warm map (see :func:`warm_up`:
+        its frames have the configured sizes and poses, so they build those tables)."""
+        if not warm_up(pipeline, settings, self.runtime.chain):
+            prepare_sensors(pipeline, settings, self.runtime.chain)
 
     def wake(self) -> None:
         """New frames, joints or settings: look again."""
@@ -352,6 +353,10 @@ class MapWorker:
             return
         if state is None:  # no joints yet: the first valid request wakes the worker again
             self._done(seen, settings, no_joints=True, joints_seen=joints_seen)
+            if rt._joints.count != joints_seen:
+                # a request came while the frames were inserted, before no_joints was set
+                # (it saw none to wake the worker for): look again
+                self.wake()
             return
         self._publish(state)
         self._done(seen, settings)
@@ -567,22 +572,26 @@ def warm_frames(settings) -> list[SensorFrame]:
         z = float((centre - T[:3, 3]) @ T[:3, 2])  # the centre's depth along the optical axis
         z = min(max(z, c.min_range), c.max_range)
         i = c.intrinsics
-        depth = np.full((i.height, i.width), np.uint16(round(z * 1000.0)), dtype=np.uint16)
-        depth[::7, ::5] = 0  # invalid readings, as every camera has
+        # a quarter of a plane (every kernel gets work, obstacles included, but little of
+        # it): 16 x 16-pixel tiles of readings on every other tile row and column
+        v, u = np.mgrid[0 : i.height, 0 : i.width]
+        tiles = ((v // 16) % 2 == 0) & ((u // 16) % 2 == 0)
+        depth = np.where(tiles, np.uint16(round(z * 1000.0)), np.uint16(0)).astype(np.uint16)
         frames.append(SensorFrame(c.id, 0.0, T, depth=depth, intrinsics=(i.fx, i.fy, i.cx, i.cy)))
     return frames
 
 
-def warm_up(pipeline, settings, chain, beside=None) -> None:
+def warm_up(pipeline, settings, chain, beside=None) -> bool:
     """Run the map's whole path once on frames with content (:func:`warm_frames`), both as
     one ingest and split around the joints, and the scene check (on ``beside``'s thread:
     ``beside(fn, *args) -> Future``, as the worker runs it), so that every kernel and code
     path a real map takes has run once, on the threads that run it (the first launch of a
     kernel with work to do records its command; a thread's first large numpy buffers cost
     page faults): the first real map then costs what the following ones do. The pipeline's
-    map is not used afterwards: the next ingest rebuilds it from its own frames alone."""
+    map is not used afterwards: the next ingest rebuilds it from its own frames alone.
+    False if it could not run (the pipeline has no split ingest, or it failed)."""
     if not hasattr(pipeline, "insert_frames") or not settings.sensors:
-        return
+        return False
     q = np.asarray(chain.limits, dtype=np.float64).mean(axis=1)
     frames = warm_frames(settings)
     try:
@@ -590,13 +599,17 @@ def warm_up(pipeline, settings, chain, beside=None) -> None:
             scene_consistent(pipeline, frames, settings.sensors, q)
         else:
             beside(scene_consistent, pipeline, frames, settings.sensors, q).result()
-        pipeline.ingest(frames, q)
-        pipeline.finish_ingest(pipeline.insert_frames(frames), q)
+        # the split ingest launches what a one-shot ingest does, kernel for kernel; the
+        # second empties the slots the first filled, as every real map does
+        for _ in range(2):
+            pipeline.finish_ingest(pipeline.insert_frames(frames), q)
         pipeline.export_obstacles()
     except Exception:  # a warm-up is an optimisation: the real frames decide
         log.exception("map warm-up failed (the first map may be slow)")
+        return False
     finally:
         pipeline.reset_filter()
+    return True
 
 
 def warm_reply(pipeline, chain) -> None:
