@@ -41,8 +41,6 @@ common rate cost about one update of k frames per round, not k updates of k fram
 from __future__ import annotations
 
 import logging
-import os
-import sys
 import threading
 import time
 from collections import deque
@@ -65,10 +63,6 @@ MERGE_WINDOW = 0.012
 JOINTS_RING = 512
 #: The longest real time a first cycle waits for the first map (s).
 MAX_FIRST_WAIT = 1.0
-#: How much nicer than the service the thread that prepares a spare runs (Linux): its
-#: tables (per-pixel rays: ~0.1 s of numpy per VGA sensor) only take CPU the replies and
-#: the maps leave, instead of delaying replies on a busy machine.
-SPARE_NICE = 5
 #: A cycle that waits for the first map replies this soon after its request arrived (s):
 #: with that map if it came in time, else with the HOLD of the frames at hand.
 FIRST_REPLY_BUDGET = 0.010
@@ -417,7 +411,6 @@ class MapWorker:
         return True
 
     def _prepare_spare(self, job: _SpareJob, spare) -> None:
-        _lower_priority(SPARE_NICE)  # this thread only: the replies and maps go first
         try:
             p = spare if spare is not None else self._spare_factory(job.settings)
             if p.settings != job.settings:
@@ -560,18 +553,6 @@ class MapWorker:
             p.no_joints = no_joints
             p.joints_seen = joints_seen
             p.cond.notify_all()
-
-
-def _lower_priority(nice: int) -> None:
-    """Make the calling thread ``nice`` nicer (Linux: a thread's own scheduling priority;
-    elsewhere nothing, as the call would apply to the whole process)."""
-    if not sys.platform.startswith("linux") or nice <= 0:
-        return
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
-    except OSError:
-        log.debug("could not lower the priority of %s", threading.current_thread().name)
 
 
 def _with_generation(state: MapState, generation: int) -> MapState:
