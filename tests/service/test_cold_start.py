@@ -199,3 +199,44 @@ def test_a_frame_of_the_patched_size_waits_for_its_tables_instead_of_holding(mak
     finally:
         spare.gate.set()
         rt.close()
+
+
+def test_the_first_map_takes_the_frames_inserted_ahead_over_newer_ones(make_settings, scene):
+    """Two sensors; their frames are inserted while no joints are known; a newer frame of
+    one sensor comes with the first joints: the first map is built from the inserted
+    frames (only the robot left to remove), the newer frame gets the next map. The worker
+    is driven step by step on the test's thread (not started)."""
+    from kmovel.core.pipeline import ForcePipeline
+
+    depth, q, intr, T = scene
+    clock = Clock()
+    s = make_settings(sensors=[sensor_at(T), {**sensor_at(T), "id": "kinect1"}])
+    rt = Runtime(
+        s, pipeline=ForcePipeline(s, "cpu"), clock=clock.mono, wall_clock=clock.wall
+    )  # no worker of its own: this test's worker is never started
+    worker = mw.MapWorker(rt, ForcePipeline(s, "cpu"), merge_window=0.0)
+    rt.map_worker = worker
+    try:
+        worker.prepare(s)
+        worker._warm_if_pending()
+
+        def frame(sensor, seq):
+            f = depth_frame(clock, depth, intr, T, seq)
+            return type(f)(sensor, f.stamp, T, depth=f.depth, intrinsics=intr, seq=seq)
+
+        rt.submit_frame(frame("kinect0", 1))
+        rt.submit_frame(frame("kinect1", 1))
+        worker._update()  # no joints: both frames inserted ahead, no map
+        assert rt._map is None and worker._ahead is not None
+        clock.t += 0.01
+        rt.submit_frame(frame("kinect0", 2))
+        rt._joints.add(clock.t, np.asarray(q, dtype=np.float64))  # the first request
+        worker._update()
+        m = rt._map
+        assert m.usable and [sl.frame.seq for sl in m.slots] == [1, 1]
+        assert worker.n_inserted_ahead == 1
+        worker._update()  # the newer frame's map
+        assert [sl.frame.seq for sl in rt._map.slots] == [2, 1] and rt._map.usable
+    finally:
+        worker.stop()
+        rt.close()

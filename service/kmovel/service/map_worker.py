@@ -327,6 +327,7 @@ class MapWorker:
         if self._warm_pending:
             self._warm_pending = False
             warm_up(self.pipeline, self._prepared, self.runtime.chain, self._beside)
+            self._ahead = None  # the warm map replaced what was inserted
 
     def _update(self) -> None:
         rt = self.runtime
@@ -343,7 +344,15 @@ class MapWorker:
         if serial == self._published_serial and settings is self._published_settings:
             self._done(seen, settings)
             return
-        if not self._round_complete(slots) and self.merge_window > 0 and not self._forced:
+        first = self._first_from_ahead(settings, slots)
+        if first is not None:
+            # The service's very first map: from the frames inserted while no joints were
+            # known, not from newer ones that would have to be inserted first (the first
+            # reply is waiting); the newer frames get the next map.
+            slots = first
+            serial = seen = max(sl.serial for sl in first)
+            self.wake()
+        elif not self._round_complete(slots) and self.merge_window > 0 and not self._forced:
             # the other sensors' frames of this round are probably on their way
             self._wait(self._round_event(), self.merge_window)
             slots, serial, seen = self._snapshot(settings)
@@ -486,10 +495,14 @@ class MapWorker:
         t0 = time.perf_counter()
         self._ahead = None
         try:
+            stats = None
             if ahead is not None:
-                stats = self.pipeline.finish_ingest(ahead, q)
-                self.n_inserted_ahead += 1
-            else:
+                try:
+                    stats = self.pipeline.finish_ingest(ahead, q)
+                    self.n_inserted_ahead += 1
+                except ValueError:  # another ingest came in between: these frames again
+                    ahead = None
+            if stats is None:
                 stats = self.pipeline.ingest(frames, q)
             points = self.pipeline.export_obstacles()
         finally:
@@ -502,6 +515,21 @@ class MapWorker:
         if ahead is not None:
             dt += ahead.seconds  # the map's cost, wherever it was paid
         return MapState(**base, points=points, stats=stats, ingest_s=dt, q=q, scene=scene)
+
+    def _first_from_ahead(self, settings, slots):
+        """Before the first usable map, once joints came: the slots of the frames inserted
+        ahead, when they are complete and older than ``slots`` (else None; without joints
+        the newer frames are inserted ahead instead)."""
+        a = self._ahead
+        if self._generation_usable or a is None or a[0] is not settings:
+            return None
+        if not self.runtime._joints:
+            return None
+        if a[2] is not self.pipeline or any(sl is None for sl in a[1]):
+            return None
+        if len(a[1]) == len(slots) and all(x is y for x, y in zip(a[1], slots, strict=True)):
+            return None  # they are the latest: the usual path
+        return a[1]
 
     def _inserted_ahead(self, settings, slots):
         """The frames of exactly these slots inserted ahead into the ingest pipeline under
@@ -582,8 +610,8 @@ def warm_frames(settings) -> list[SensorFrame]:
 
 
 def warm_up(pipeline, settings, chain, beside=None) -> bool:
-    """Run the map's whole path once on frames with content (:func:`warm_frames`), both as
-    one ingest and split around the joints, and the scene check (on ``beside``'s thread:
+    """Run the map's whole path once on frames with content (:func:`warm_frames`), as a
+    split ingest (twice), and the scene check (on ``beside``'s thread:
     ``beside(fn, *args) -> Future``, as the worker runs it), so that every kernel and code
     path a real map takes has run once, on the threads that run it (the first launch of a
     kernel with work to do records its command; a thread's first large numpy buffers cost
