@@ -357,6 +357,8 @@ class MapWorker:
             self._wait(self._round_event(), self.merge_window)
             slots, serial, seen = self._snapshot(settings)
         state = self._build(settings, slots, serial, newer)
+        if first is not None:
+            self._ahead = None  # used once, whatever became of it (a verdict: not again)
         if state is _FOR_NEWER:  # the spare's swap wakes the worker again
             self._done(seen, settings)
             return
