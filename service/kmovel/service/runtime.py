@@ -22,11 +22,12 @@ request, in this order (the first that applies decides the reply):
     singularity -> HOLD 17, no progress towards the GOAL while pushed -> HOLD 18
 11. otherwise                                                  -> OK with the offset (mm)
 
-HOLD and STOP carry a zero offset. A pipeline failure or a cycle lock not obtained within
-the cycle timeout answers HOLD 8 (overloaded). Settings written by ``request_settings``
-(the HTTP PATCH) are swapped in at the start of the next cycle, never inside one, and a
-frame is processed under exactly one settings generation: its sensor pose and its
-plausibility are taken from the settings of the cycle that ingests it.
+HOLD and STOP carry a zero offset. A pipeline failure or a cycle not started (cycle lock,
+or the worker's queue for TCP cycles) within the cycle timeout answers HOLD 8 (overloaded).
+Settings written by ``request_settings`` (the HTTP PATCH) are swapped in at the start of
+the next cycle, never inside one, and a frame is processed under exactly one settings
+generation: its sensor pose and its plausibility are taken from the settings of the cycle
+that ingests it.
 
 Sensor payloads from the network (``submit_payload``) must be trusted (``trust``) and
 plausible (``plausibility``); frames handed in by in-process code (``submit_frame``) are
@@ -71,7 +72,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import re
 import threading
 import time
@@ -98,7 +98,7 @@ from kmovel.protocol.messages import (
     Reason,
     Status,
 )
-from kmovel.service.cycle_job import CycleJob
+from kmovel.service.cycle_job import DELIVERING, CycleJob, CycleQueue
 from kmovel.service.cycle_state import Cycle as _Cycle
 from kmovel.service.cycle_state import state as _state
 from kmovel.service.fairness import FairLock
@@ -193,6 +193,7 @@ class Runtime:
 
             chain = robot_chain(settings.robot)
         self.chain = chain
+        self._bounds = None  # (chain, lower, upper) of the joint-limit check
         self.recorder = recorder
         self.clock = clock
         self.wall_clock = wall_clock
@@ -202,8 +203,9 @@ class Runtime:
         self._generation = 0  # increments on every settings swap
         self._trust = SensorTrust(settings.sensors, settings.safety.source_conflict_window)
         self._freeze = FreezeDetector()
-        self._jobs: queue.Queue = queue.Queue(maxsize=1)
+        self._jobs = CycleQueue()  # the TCP path's cycles, first come first served
         self._worker: threading.Thread | None = None
+        self._worker_lock = threading.Lock()
         self._wait: Callable[[threading.Event, float], bool] = lambda ev, t: ev.wait(t)
         self._frames_lock = threading.Lock()  # guards _slots (Zenoh threads write)
         self._settings_lock = threading.Lock()
@@ -542,44 +544,62 @@ class Runtime:
         finally:
             self._cycle_lock.release()
 
-    def cycle_within(self, req: Joints, t_recv: float) -> Offset:
+    def cycle_within(self, req: Joints, t_recv: float, deliver=None) -> Offset:
         """One JOINTS request answered by ``t_recv + DEADLINE_SHARE * cycle_timeout``.
 
         ``t_recv`` is when the request's first byte reached the socket (``self.clock``).
-        The cycle runs on the runtime's worker thread; if it is not done by the deadline
-        the reply is HOLD 8 and the cycle finishes in the background (its map stays, its
-        reply is dropped and recorded as the HOLD 8 that was sent).
+        The cycle runs on the runtime's worker thread, the queued cycles in arrival order;
+        if it is not done by the deadline the reply is HOLD 8 and the cycle finishes in the
+        background (its map stays, its reply is dropped and recorded as the HOLD 8 that was
+        sent); a cycle still queued at its deadline is never computed.
+
+        ``deliver(reply)``: called on the worker's thread with the reply it decided in
+        time, after the cycle's bookkeeping and before this returns (the TCP server sends
+        it from there: one thread handoff per reply instead of two). The return value is
+        the reply either way; when ``deliver`` was not called (HOLD 8 on the deadline) the
+        caller sends it.
         """
         deadline = t_recv + DEADLINE_SHARE * self._settings.controller.cycle_timeout
-        left = deadline - self.clock()
-        if left <= 0 or not self._cycle_lock.acquire(timeout=left):
+        if deadline - self.clock() <= 0:
             self.metrics.count_reply(Status.HOLD, Reason.OVERLOADED)
             return _offset(req.seq, Status.HOLD, Reason.OVERLOADED)
-        job = CycleJob(req, t_recv, _offset(req.seq, Status.HOLD, Reason.OVERLOADED))
-        try:
-            self._start_worker()
-            self._jobs.put_nowait(job)  # we hold the lock: the worker is idle
-        except Exception:
-            self._cycle_lock.release()
-            raise
+        job = CycleJob(req, t_recv, _offset(req.seq, Status.HOLD, Reason.OVERLOADED), deliver)
+        self._start_worker()
+        self._jobs.put(job)
         if self._wait(job.done, max(0.0, deadline - self.clock())):
             return job.reply
-        return job.abandon()
+        late = job.abandon()
+        if late is DELIVERING:  # claimed by the worker just in time: it sends that reply
+            job.done.wait()
+            return job.reply
+        if not job.started:  # never computed: nobody else counts this reply
+            self.metrics.count_reply(Status.HOLD, Reason.OVERLOADED)
+        return late
 
     def _start_worker(self) -> None:
         if self._worker is None or not self._worker.is_alive():
-            self._worker = threading.Thread(target=self._work, name="kmovel-cycle", daemon=True)
-            self._worker.start()
+            with self._worker_lock:
+                if self._worker is None or not self._worker.is_alive():
+                    self._worker = threading.Thread(
+                        target=self._work, name="kmovel-cycle", daemon=True
+                    )
+                    self._worker.start()
 
     def _work(self) -> None:
         while True:
-            job = self._jobs.get()
+            job = self._jobs.take()
+            # the cycle lock still excludes the in-process callers (cycle, goal)
+            self._cycle_lock.acquire()
             try:
+                if not job.begin():
+                    continue  # its deadline passed while queued: HOLD 8 was sent
                 self._cycle_locked(job.req, job.t_recv, job)
             except Exception:
                 log.exception("cycle failed; answering HOLD 8")
-                job.offer(_offset(job.req.seq, Status.HOLD, Reason.OVERLOADED))
+                job.claim(_offset(job.req.seq, Status.HOLD, Reason.OVERLOADED))
             finally:
+                # the reply leaves once the cycle is recorded: whoever sees it sees its state
+                job.finish()
                 self._cycle_lock.release()
 
     def _cycle_locked(self, req: Joints, t_recv: float, job: CycleJob | None = None) -> Offset:
@@ -588,7 +608,7 @@ class Runtime:
         ctx = _Cycle(req, t_recv)
         reply = self._decide(req, s, ctx)
         if job is not None:
-            reply = job.offer(reply)  # HOLD 8 if the deadline passed: what was sent
+            reply = job.claim(reply)  # HOLD 8 if the deadline passed: what was sent
         self._computed_last_cycle = ctx.result is not None and reply.reason != Reason.OVERLOADED
         t_done = self.clock()
         self.n_cycles += 1
@@ -621,14 +641,23 @@ class Runtime:
             )
         return reply
 
+    def _limit_bounds(self, chain) -> tuple[np.ndarray, np.ndarray]:
+        """The accepted joint range of ``chain`` (its limits widened by 1e-6 rad), built
+        once per chain rather than per request."""
+        cached = self._bounds
+        if cached is None or cached[0] is not chain:
+            lim = np.asarray(chain.limits)
+            cached = self._bounds = (chain, lim[:, 0] - 1e-6, lim[:, 1] + 1e-6)
+        return cached[1], cached[2]
+
     def _checked_joints(self, req: Joints):
         """The request's joints (rad) if checks 1 and 2 pass, else None."""
         chain = self.chain
         if len(req.joints_deg) != chain.n_joints:
             return None
         q = units.rad_from_deg(req.joints_deg)
-        lim = np.asarray(chain.limits)
-        if np.any(q < lim[:, 0] - 1e-6) or np.any(q > lim[:, 1] + 1e-6):
+        lo, hi = self._limit_bounds(chain)
+        if np.any(q < lo) or np.any(q > hi):
             return None
         try:
             q_rep = units.quaternion_from_abb(req.tcp[3:])
@@ -666,8 +695,8 @@ class Runtime:
         if len(req.joints_deg) != chain.n_joints:
             return self._error(req, "joint_count")
         q = units.rad_from_deg(req.joints_deg)
-        lim = np.asarray(chain.limits)
-        if np.any(q < lim[:, 0] - 1e-6) or np.any(q > lim[:, 1] + 1e-6):
+        lo, hi = self._limit_bounds(chain)
+        if np.any(q < lo) or np.any(q > hi):
             return self._error(req, "joint_limits")
         try:
             q_rep = units.quaternion_from_abb(req.tcp[3:])
