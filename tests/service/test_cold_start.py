@@ -29,6 +29,10 @@ from tests.service.test_map_worker import (
     sensor_at,
 )
 
+#: The bench pose holds the tool ~15 mm (link-surface distance) from the bottle, below the
+#: default stop distance: these tests of the first map's timing want OK replies there.
+SAFETY = {"stop_distance": 0.010}
+
 
 @pytest.fixture(scope="module")
 def scene():
@@ -72,7 +76,9 @@ def test_a_first_reply_whose_map_is_late_holds_at_its_budget(make_settings, scen
     monkeypatch.setattr(mw, "MAX_FIRST_WAIT", 60.0)  # only the service clock ends the wait
     depth, q, intr, T = scene
     clock = Clock()
-    rt, _, ing = fresh_runtime(make_settings(sensors=[sensor_at(T)]), clock, gated=True)
+    rt, _, ing = fresh_runtime(
+        make_settings(sensors=[sensor_at(T)], safety=SAFETY), clock, gated=True
+    )
     try:
         rt.submit_frame(depth_frame(clock, depth, intr, T, 1))
         settle(rt)  # the frame is inserted; the map waits for joints
@@ -114,7 +120,7 @@ def test_the_first_map_is_built_from_frames_inserted_before_the_joints(make_sett
 
     depth, q, intr, T = scene
     clock = Clock()
-    s = make_settings(sensors=[sensor_at(T)])
+    s = make_settings(sensors=[sensor_at(T)], safety=SAFETY)
     rt, ingest, _ = fresh_runtime(s, clock)
     try:
         settle(rt)  # started: warm
@@ -153,7 +159,7 @@ def test_a_frame_of_the_patched_size_waits_for_its_tables_instead_of_holding(mak
 
     depth, q, intr, T = scene
     clock = Clock()
-    s = make_settings(sensors=[sensor_at(T)])
+    s = make_settings(sensors=[sensor_at(T)], safety=SAFETY)
     spare = GatedPrepare(ForcePipeline(s, device="cpu"))
     rt, _, _ = fresh_runtime(s, clock, spare_factory=lambda settings: spare)
     seq = 0
@@ -210,7 +216,7 @@ def test_the_first_map_takes_the_frames_inserted_ahead_over_newer_ones(make_sett
 
     depth, q, intr, T = scene
     clock = Clock()
-    s = make_settings(sensors=[sensor_at(T), {**sensor_at(T), "id": "kinect1"}])
+    s = make_settings(sensors=[sensor_at(T), {**sensor_at(T), "id": "kinect1"}], safety=SAFETY)
     rt = Runtime(
         s, pipeline=ForcePipeline(s, "cpu"), clock=clock.mono, wall_clock=clock.wall
     )  # no worker of its own: this test's worker is never started
