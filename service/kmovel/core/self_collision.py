@@ -123,6 +123,7 @@ def place_self_vertices(
 
 @wp.kernel
 def self_pair_items(
+    item_index: wp.array(dtype=wp.int32),
     pos: wp.array(dtype=wp.vec3),
     item_vertex: wp.array(dtype=wp.int32),
     item_pair: wp.array(dtype=wp.int32),
@@ -147,12 +148,14 @@ def self_pair_items(
     link_f: wp.array(dtype=wp.vec3),
     link_m: wp.array(dtype=wp.vec3),
 ):
-    """One thread per (ordered pair a -> b, vertex r of a): l = sdf_b(r) (BIG when the pair's
-    bounding spheres are apart or l >= cut), the direction's minimum of l - ρ_a, and the
-    repulsion (1 - l / R)² ∇sdf_b(r) within R summed (force, moment) into r's link.
-    ``pair_min`` must be BIG and ``link_f``/``link_m`` zero before the launch.
+    """One thread per listed item ``item_index[tid]`` (ordered pair a -> b, vertex r of a):
+    l = sdf_b(r) (BIG when the pair's bounding spheres are apart or l >= cut), the
+    direction's minimum of l - ρ_a, and the repulsion (1 - l / R)² ∇sdf_b(r) within R summed
+    (force, moment) into r's link. ``pair_min`` must be BIG and ``link_f``/``link_m`` zero
+    before the launch. The host lists only the items of active pairs, in ascending order:
+    the others add nothing, and the CPU's sums then run in the order of a launch over all.
     """
-    t = wp.tid()
+    t = item_index[wp.tid()]
     p = item_pair[t]
     r = pos[item_vertex[t]]
     l = float(BIG)
@@ -321,7 +324,6 @@ class SelfCollision:
     def _build(self) -> None:
         m, dev = self.model, self.device
         self._cmds = None  # recorded launches hold the previous buffers
-        self._prim_table = None
         self._views = {}  # numpy views of the CPU buffers (self._host)
         starts = np.searchsorted(m.link, np.arange(m.n_frames + 1)).astype(np.int32)
         local = m.local.astype(np.float64)
@@ -382,6 +384,29 @@ class SelfCollision:
         self._pmin = wp.zeros(max(n_ord, 1), dtype=wp.float32, device=dev)
         self._lf = wp.zeros(m.n_frames, dtype=wp.vec3, device=dev)
         self._lm = wp.zeros(m.n_frames, dtype=wp.vec3, device=dev)
+        # per pass: the items of the active pairs, listed in ascending order (self_pair_items)
+        self._a_of = np.array([a for a, _ in ordered], dtype=np.int64)
+        self._b_of = b_of
+        self._pair_items = [
+            np.arange(self._item_offsets[k], self._item_offsets[k + 1], dtype=np.int32)
+            for k in range(n_ord)
+        ]
+        self._idx = wp.zeros(max(n_items, 1), dtype=wp.int32, device=dev)
+        self._idx_np = np.zeros(max(n_items, 1), np.int32)  # CUDA: staged, then assigned
+        self._n_listed = 0
+        # per primitive, what placing it needs, as stacked arrays (boxes: centre, half
+        # extents, rotation; the others: the axis end points; see _placed_prims)
+        self._prim_frame = np.array([p.frame for p in self._prims], dtype=np.int64)
+        self._prim_box = np.array([_kind(p) == BOX for p in self._prims], bool)
+        self._prim_u = np.array(
+            [p.centre if _kind(p) == BOX else p.p0 for p in self._prims], np.float64
+        ).reshape(-1, 3, 1)
+        self._prim_w = np.array(
+            [p.half if _kind(p) == BOX else p.p1 for p in self._prims], np.float64
+        ).reshape(-1, 3)
+        self._prim_r0 = np.array(
+            [p.rotation if _kind(p) == BOX else np.eye(3) for p in self._prims], np.float64
+        ).reshape(-1, 3, 3)
         #: beyond this sdf nothing of a pair matters (neither the stop nor the push)
         self._cut = (
             max(float(self.cfg.radius), float(self.cfg.stop_distance))
@@ -394,30 +419,17 @@ class SelfCollision:
         return len(self.pairs)
 
     def _placed_prims(self, F: np.ndarray):
-        table = self._prim_table
-        if table is None:  # per primitive, what placing it needs, as arrays (made once)
-            table = []
-            for p in self._prims:
-                if _kind(p) == BOX:
-                    c, h = np.asarray(p.centre), np.asarray(p.half, float)
-                    table.append((p.frame, True, c, h, p.rotation))
-                else:
-                    table.append((p.frame, False, np.asarray(p.p0), np.asarray(p.p1), None))
-            self._prim_table = table
-        eye = np.eye(3)
-        pa, pb, rot = [], [], []
-        for frame, box, u, w, R0 in table:
-            T = F[frame]
-            R, t = T[:3, :3], T[:3, 3]
-            if box:
-                pa.append(R @ u + t)
-                pb.append(w)
-                rot.append(R @ R0)
-            else:
-                pa.append(R @ u + t)
-                pb.append(R @ w + t)
-                rot.append(eye)
-        return np.array(pa), np.array(pb), np.array(rot)
+        """(pa, pb, rot) of every primitive placed by the link frames ``F``: boxes (centre,
+        half extents, axes), the others (axis end points, identity). Stacked matmuls: the
+        same products, bit for bit, as one ``R @ u + t`` per primitive."""
+        R = F[self._prim_frame, :3, :3]
+        t = F[self._prim_frame, :3, 3]
+        box = self._prim_box
+        pa = np.matmul(R, self._prim_u)[:, :, 0] + t
+        w = self._prim_w
+        pb = np.where(box[:, None], w, np.matmul(R, w[:, :, None])[:, :, 0] + t)
+        rot = np.where(box[:, None, None], np.matmul(R, self._prim_r0), self._prim_r0)
+        return pa, pb, rot
 
     def compute(self, frames: np.ndarray) -> SelfCollisionResult:
         """Distances and repulsion at link ``frames`` (n_frames, 4, 4) from ``link_frames(q)``."""
@@ -427,23 +439,46 @@ class SelfCollision:
             z = np.zeros((m.n_frames, 3))
             return SelfCollisionResult(float("inf"), None, None, None, np.zeros(0), z, z.copy())
         centres = np.einsum("fij,fj->fi", F[:, :3, :3], self._centre) + F[:, :3, 3]
-        a_of = np.array([a for a, _ in self._ordered])
-        b_of = np.array([b for _, b in self._ordered])
+        a_of, b_of = self._a_of, self._b_of
         gap = np.linalg.norm(centres[a_of] - centres[b_of], axis=1)
         gap -= self._sphere[a_of] + self._sphere[b_of]
-        self._write(self._active, (gap < self._cut).astype(np.int32))
+        active = gap < self._cut
+        self._write(self._active, active.astype(np.int32))
+        n_listed = self._list_items(active)
         pa, pb, rot = self._placed_prims(F)
         self._write(self._pc, np.where(self._is_box, pa, 0.5 * (pa + pb)).astype(np.float32))
         self._write(self._pa, pa.astype(np.float32))
         self._write(self._pb, pb.astype(np.float32))
         self._write(self._rot, rot.astype(np.float32))
         self._write(self._frames, F.astype(np.float32))
-        self._pmin.fill_(1.0e30)
-        self._lf.zero_()
-        self._lm.zero_()
-        for cmd in self._commands():
-            cmd.launch()
+        self._fill(self._pmin, 1.0e30)
+        self._fill(self._lf, 0.0)
+        self._fill(self._lm, 0.0)
+        place, items = self._commands()
+        place.run(m.n_vertices)
+        items.run(n_listed)
         return self._reduce(F)
+
+    def _list_items(self, active: np.ndarray) -> int:
+        """Write the items of the ``active`` ordered pairs, ascending, into the item list;
+        returns how many."""
+        lists = [r for r, on in zip(self._pair_items, active, strict=True) if on]
+        n = int(sum(len(r) for r in lists))
+        if n:
+            if self.device.is_cpu:
+                np.concatenate(lists, out=self._host(self._idx)[:n])
+            else:
+                np.concatenate(lists, out=self._idx_np[:n])
+                self._idx.assign(self._idx_np)
+        self._n_listed = n
+        return n
+
+    def _fill(self, arr, value: float) -> None:
+        """Every entry of a device array set to ``value`` (CPU: through the numpy view)."""
+        if self.device.is_cpu:
+            self._host(arr)[:] = value
+        else:
+            arr.fill_(value)
 
     def _host(self, arr) -> np.ndarray:
         """A device array's contents: on the CPU its memory, the numpy view made once (Warp
@@ -466,7 +501,8 @@ class SelfCollision:
 
     def _commands(self) -> list:
         """The two launches of a pass, recorded once (their arguments never change: the
-        buffers are made in ``_build``; packing them costs ~0.1 ms a launch on the CPU)."""
+        buffers are made in ``_build``; packing them costs ~0.1 ms a launch on the CPU), as
+        :class:`_Recorded` (the CPU calls the compiled entry point directly)."""
         if getattr(self, "_cmds", None) is None:
             m = self.model
             place = wp.launch(
@@ -478,8 +514,9 @@ class SelfCollision:
             )
             items = wp.launch(
                 self_pair_items,
-                dim=len(self._item_vertex),
+                dim=max(len(self._item_vertex), 1),
                 inputs=[
+                    self._idx,
                     self._pos,
                     self._iv,
                     self._ip,
@@ -504,7 +541,7 @@ class SelfCollision:
                 device=self.device,
                 record_cmd=True,
             )
-            self._cmds = [place, items]
+            self._cmds = [_Recorded(place, m.n_vertices), _Recorded(items, 1)]
         return self._cmds
 
     def _reduce(self, F) -> SelfCollisionResult:
@@ -531,6 +568,31 @@ class SelfCollision:
         # g points away from `other`: from b towards a when the vertex is a's, else flip
         pts, normal = ((v, foot), g) if owner == a else ((foot, v), -g)
         return SelfCollisionResult(float(dist[k]), (a, b), pts, normal, dist, forces, moments)
+
+
+class _Recorded:
+    """A recorded ``wp.launch`` run at a given dimension: on the CPU its compiled entry point
+    is called directly (``Launch.launch`` re-packs every argument, ~15 µs a launch)."""
+
+    def __init__(self, cmd, dim: int):
+        from kmovel.core.launch import _direct_cpu_call
+
+        self.cmd, self.dim = cmd, int(dim)
+        self.direct = _direct_cpu_call(cmd) if cmd.device.is_cpu else None
+
+    def run(self, dim: int) -> None:
+        if dim <= 0:
+            return
+        if self.direct is not None:
+            forward, bounds, bounds_ref, args_ref, _ = self.direct
+            bounds.shape[0] = dim
+            bounds.size = dim
+            forward(bounds_ref, args_ref)
+            return
+        if dim != self.dim:  # set_dim rebuilds the bounds: only when they change
+            self.cmd.set_dim(dim)
+            self.dim = dim
+        self.cmd.launch()
 
 
 def _kind(p) -> int:
