@@ -83,6 +83,28 @@ def test_batched_matches_single(factory):
 
 
 @pytest.mark.parametrize("factory", CHAINS)
+def test_one_q_gives_the_batched_frames_and_jacobian_bit_for_bit(factory):
+    """A single q takes its own path (one vectorised rotation per joint, the tool0 Jacobian's
+    columns written out): the same bits, signs of zero and layout as the batched form."""
+    c = factory()
+    rng = np.random.default_rng(11)
+    Q = np.concatenate([random_q(c, rng, 200), np.zeros((1, c.n_joints))])
+    for q in Q:
+        f1, j1 = c._frames_and_joints(q)
+        fb, jb = c._frames_and_joints(q[None])
+        assert np.array_equal(f1, fb[0]) and np.array_equal(j1, jb[0])
+        assert np.array_equal(np.signbit(f1), np.signbit(fb[0]))
+        frames, jac = c.link_frames_and_tool0_jacobian(q)
+        ref = c.tool0_jacobian(q[None])[0]
+        assert np.array_equal(frames, fb[0])
+        assert np.array_equal(jac, ref) and np.array_equal(np.signbit(jac), np.signbit(ref))
+        assert jac.shape == ref.shape and jac.strides == ref.strides
+        for k in (c.n_joints, c.n_joints + 1):  # the frames every joint moves
+            p = f1[k, :3, 3] + 0.1
+            assert np.array_equal(c.jacobian(q, k, p), c.jacobian(q[None], k, p[None])[0])
+
+
+@pytest.mark.parametrize("factory", CHAINS)
 def test_jacobian_matches_finite_differences(factory):
     c = factory()
     rng = np.random.default_rng(2)

@@ -125,3 +125,44 @@ def test_the_normal_opens_the_closest_pair(chain):
         assert d1 > d0
         checked += 1
     assert checked >= 5
+
+
+def test_listing_only_the_active_pairs_items_gives_the_full_launchs_bits(chain):
+    """A pass launches only the items of the pairs whose bounding spheres are near (in
+    ascending order): every output equals, bit for bit, a launch over every item, and the
+    stacked primitive placement equals one ``R @ u + t`` per primitive."""
+    s = _settings(radius=0.12)
+    listed, full = SelfCollision(s, chain, "cpu"), SelfCollision(s, chain, "cpu")
+    n_items = len(full._item_vertex)
+
+    def every_item(active):
+        full._host(full._idx)[:n_items] = np.arange(n_items, dtype=np.int32)
+        return n_items
+
+    full._list_items = every_item
+    rng = np.random.default_rng(23)
+    near = partial = 0
+    for _ in range(40):
+        q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1])
+        F = chain.link_frames(q)
+        a, b = listed.compute(F), full.compute(F)
+        assert a.min_distance == b.min_distance and a.pair == b.pair
+        for x, y in ((a.pair_distances, b.pair_distances), (a.forces, b.forces)):
+            assert np.array_equal(x, y)
+        assert np.array_equal(a.moments, b.moments)
+        if a.points is not None:
+            near += 1
+            assert all(np.array_equal(u, v) for u, v in zip(a.points, b.points, strict=True))
+            assert np.array_equal(a.normal, b.normal)
+        partial += 0 < listed._n_listed < n_items
+        pa, pb, rot = listed._placed_prims(F)
+        for k, prim in enumerate(listed._prims):
+            R, t = F[prim.frame][:3, :3], F[prim.frame][:3, 3]
+            if listed._prim_box[k]:
+                want = (R @ np.asarray(prim.centre) + t, np.asarray(prim.half), R @ prim.rotation)
+            else:
+                want = (R @ np.asarray(prim.p0) + t, R @ np.asarray(prim.p1) + t, np.eye(3))
+            assert all(
+                np.array_equal(u, v) for u, v in zip((pa[k], pb[k], rot[k]), want, strict=True)
+            )
+    assert near >= 3 and partial >= 10  # close pairs seen, and passes that skipped items

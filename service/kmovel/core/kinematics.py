@@ -112,6 +112,8 @@ class Chain:
     def _frames_and_joints(self, q: np.ndarray):
         """Link frames (..., n+2, 4, 4) and joint frames ``T_{i-1} A_i`` (..., n, 4, 4)."""
         batch = q.shape[:-1]
+        if not batch:
+            return self._frames_and_joints_one(q)
         n = self.n_joints
         K, K2, L = self.joint_generators()
         frames = np.empty(batch + (n + 2, 4, 4))
@@ -130,6 +132,33 @@ class Chain:
             T = J @ rot @ self.post[i]
             frames[..., i + 1, :, :] = T
         frames[..., n + 1, :, :] = T @ self.tool
+        return frames, joints
+
+    def _frames_and_joints_one(self, q: np.ndarray):
+        """:meth:`_frames_and_joints` of one q (n,): every joint's rotation in one vectorised
+        expression, the chain's products as before (the same operations on the same
+        operands, so the same bits; the batched form pays its broadcasting per joint)."""
+        n = self.n_joints
+        K, K2, L = self.joint_generators()
+        frames = np.empty((n + 2, 4, 4))
+        joints = np.empty((n, 4, 4))
+        frames[0] = _EYE4
+        angles = q + self.offsets
+        s = np.sin(angles)[:, None, None]
+        c1 = 1.0 - np.cos(angles)[:, None, None]
+        rots = _EYE4 + s * K + c1 * K2
+        if any(self.prismatic):
+            for i in range(n):
+                if self.prismatic[i]:
+                    rots[i] = rots[i] + angles[i] * L[i]
+        pre, post = self.pre, self.post
+        T = _EYE4
+        for i in range(n):
+            J = T @ pre[i]
+            joints[i] = J
+            T = J @ rots[i] @ post[i]
+            frames[i + 1] = T
+        frames[n + 1] = T @ self.tool
         return frames, joints
 
     def link_frames(self, q) -> np.ndarray:
@@ -179,6 +208,8 @@ class Chain:
     def _jacobian_at(self, J: np.ndarray, frame_index: int, point) -> np.ndarray:
         """:meth:`jacobian` from the joint frames ``T_{i-1} A_i`` (..., n, 4, 4) at q."""
         n = self.n_joints
+        if J.ndim == 3 and frame_index >= n and not any(self.prismatic):
+            return self._full_jacobian_one(J, point)
         z = np.einsum("...ij,...j->...i", J[..., :3, :3], self.axes)
         p = J[..., :3, 3]
         point = np.asarray(point, dtype=np.float64)
@@ -191,6 +222,22 @@ class Chain:
         active = (np.arange(n) < min(frame_index, n)).astype(np.float64)[:, None]
         Jac = np.concatenate([lin * active, ang * active], axis=-1)  # (..., n, 6)
         return np.swapaxes(Jac, -1, -2)
+
+    def _full_jacobian_one(self, J: np.ndarray, point) -> np.ndarray:
+        """:meth:`_jacobian_at` of one q where every joint moves the point (a revolute chain,
+        frame n or the tool): the columns ``z × r`` written out as ``np.cross`` forms them
+        (a1 b2 - a2 b1, ...), no mask (a product by 1 changes nothing), and the same (6, n)
+        view of an (n, 6) array, so the same bits and the same memory layout."""
+        z = np.einsum("...ij,...j->...i", J[..., :3, :3], self.axes)
+        r = np.asarray(point, dtype=np.float64)[None, :] - J[:, :3, 3]
+        out = np.empty((J.shape[0], 6))
+        z0, z1, z2 = z[:, 0], z[:, 1], z[:, 2]
+        r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+        out[:, 0] = z1 * r2 - z2 * r1
+        out[:, 1] = z2 * r0 - z0 * r2
+        out[:, 2] = z0 * r1 - z1 * r0
+        out[:, 3:] = z
+        return out.T
 
     def link_frames_and_tool0_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`link_frames` and :meth:`tool0_jacobian` at q from one forward kinematics."""
