@@ -48,6 +48,9 @@ BIG = wp.constant(1.0e30)
 BOX, CAPSULE, CYLINDER = 0, 1, 2
 #: Step of the central differences that give the repulsion direction (m).
 GRADIENT_STEP = 1.0e-4
+#: m: the host's float64 reach test of a pair (SelfCollision._reachable) keeps pairs this
+#: much beyond the cut, far more than the kernel's float32 rounding.
+REACH_MARGIN = 1.0e-3
 
 wp.set_module_options({"enable_backward": False})
 
@@ -378,6 +381,17 @@ class SelfCollision:
         self._is_box = np.array([_kind(p) == BOX for p in self._prims], bool)[:, None]
         bounds = np.array([_ball_radius(p) + 1.0e-4 for p in self._prims], np.float32)
         self._pbound = arr(bounds if n_prims else np.zeros(1, np.float32), wp.float32)
+        # what the host's reach test (_reachable) needs: the same balls in float64, and per
+        # frame the radius about its centre that holds its vertices
+        self._pbound64 = bounds.astype(np.float64)
+        self._prim_of_frame = np.zeros((m.n_frames, n_prims), bool)
+        for k, prim in enumerate(self._prims):
+            self._prim_of_frame[prim.frame, k] = True
+        self._vert_radius = np.zeros(m.n_frames)
+        for f in range(m.n_frames):
+            v = local[starts[f] : starts[f + 1]]
+            if len(v):
+                self._vert_radius[f] = float(np.linalg.norm(v - self._centre[f], axis=1).max())
         self._d = wp.zeros(max(n_items, 1), dtype=wp.float32, device=dev)
         self._irho = arr(self._item_rho.astype(np.float32), wp.float32)
         self._ilink = arr(self._item_link.astype(np.int32), wp.int32)
@@ -444,9 +458,10 @@ class SelfCollision:
         gap -= self._sphere[a_of] + self._sphere[b_of]
         active = gap < self._cut
         self._write(self._active, active.astype(np.int32))
-        n_listed = self._list_items(active)
         pa, pb, rot = self._placed_prims(F)
-        self._write(self._pc, np.where(self._is_box, pa, 0.5 * (pa + pb)).astype(np.float32))
+        balls = np.where(self._is_box, pa, 0.5 * (pa + pb))
+        n_listed = self._list_items(active & self._reachable(centres, balls))
+        self._write(self._pc, balls.astype(np.float32))
         self._write(self._pa, pa.astype(np.float32))
         self._write(self._pb, pb.astype(np.float32))
         self._write(self._rot, rot.astype(np.float32))
@@ -458,6 +473,21 @@ class SelfCollision:
         place.run(m.n_vertices)
         items.run(n_listed)
         return self._reduce(F)
+
+    def _reachable(self, centres: np.ndarray, balls: np.ndarray) -> np.ndarray:
+        """(n_ordered,) whether a vertex of either link of the pair can come within the cut
+        of a primitive ball of the other. Where none can, the kernel's ball test skips every
+        primitive for every item of the pair (sdf >= |p - centre| - bound >= cut): its items
+        report nothing and push nothing, so they need not run. Exact-math test with a 1 mm
+        margin for the kernel's float32; both directions together, so the closest pair's
+        items are always those of this pass."""
+        v = self._vert_radius
+        gap = np.linalg.norm(centres[:, None, :] - balls[None, :, :], axis=2)
+        near = gap - self._pbound64[None, :] - v[:, None] < self._cut + REACH_MARGIN
+        one_way = (near[self._a_of] & self._prim_of_frame[self._b_of]).any(axis=1)
+        n = len(self.pairs)
+        both = one_way[:n] | one_way[n:]
+        return np.concatenate([both, both])
 
     def _list_items(self, active: np.ndarray) -> int:
         """Write the items of the ``active`` ordered pairs, ascending, into the item list;
