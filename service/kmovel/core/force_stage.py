@@ -93,6 +93,9 @@ class ForceStage:
         self._part = wp.zeros((nf * CUDA_LINK_SLICES, 8), dtype=wp.float32, device=L.device)
         self.out = wp.zeros((nf, 8), dtype=wp.float32, device=L.device)
         self.out_host = L.twin(self.out)
+        # its numpy view, made once (host memory on either device: Warp builds a new view
+        # per numpy() call, a few microseconds each cycle)
+        self._out_np = self.out_host.numpy()
         self.n_obstacle = 0
         self._filter = F.LowPass(0.0)
         self.configure(forces, b.voxel_size)
@@ -215,7 +218,7 @@ class ForceStage:
         ``guards`` (a :class:`~kmovel.core.guard_stage.GuardStage`, with the joints ``q``)
         adds the links' own wrenches before F_tcp is formed and shapes the offset.
         """
-        out = self.out_host.numpy()
+        out = self._out_np
         wrenches = out[:, :6].astype(np.float64)
         g_in = None if guards is None else guards.measure(q)
         if g_in is not None:

@@ -9,7 +9,7 @@ closes the nearest pair of links nor turns the wrist towards its singularity
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,10 +53,15 @@ class GuardStage:
             q0, r0 = self._last
             moved = REACH_PER_RAD * float(np.abs(q - q0).sum())
             if moved < REUSE_MOTION:
-                return replace(
-                    r0,
-                    min_distance=r0.min_distance - moved,
-                    pair_distances=r0.pair_distances - moved,
+                # built directly: dataclasses.replace inspects the fields on every call
+                return SelfCollisionResult(
+                    r0.min_distance - moved,
+                    r0.pair,
+                    r0.points,
+                    r0.normal,
+                    r0.pair_distances - moved,
+                    r0.forces,
+                    r0.moments,
                 )
         r = self.self_collision.compute(frames)
         self._last = (q.copy(), r)

@@ -427,6 +427,10 @@ class SelfCollision:
             + float(self.rho.max())
             + 0.01
         )
+        # (frames, primitives): a vertex of the frame can be within the cut of the
+        # primitive's ball only if the centres are nearer than this, squared
+        reach = self._cut + REACH_MARGIN + self._pbound64[None, :] + self._vert_radius[:, None]
+        self._reach2 = reach * reach
 
     @property
     def n_pairs(self) -> int:
@@ -454,7 +458,8 @@ class SelfCollision:
             return SelfCollisionResult(float("inf"), None, None, None, np.zeros(0), z, z.copy())
         centres = np.einsum("fij,fj->fi", F[:, :3, :3], self._centre) + F[:, :3, 3]
         a_of, b_of = self._a_of, self._b_of
-        gap = np.linalg.norm(centres[a_of] - centres[b_of], axis=1)
+        d = centres[a_of] - centres[b_of]
+        gap = np.sqrt(np.add.reduce(d * d, axis=1))  # np.linalg.norm's own sum, less its checks
         gap -= self._sphere[a_of] + self._sphere[b_of]
         active = gap < self._cut
         self._write(self._active, active.astype(np.int32))
@@ -481,10 +486,9 @@ class SelfCollision:
         report nothing and push nothing, so they need not run. Exact-math test with a 1 mm
         margin for the kernel's float32; both directions together, so the closest pair's
         items are always those of this pass."""
-        v = self._vert_radius
-        gap = np.linalg.norm(centres[:, None, :] - balls[None, :, :], axis=2)
-        near = gap - self._pbound64[None, :] - v[:, None] < self._cut + REACH_MARGIN
-        one_way = (near[self._a_of] & self._prim_of_frame[self._b_of]).any(axis=1)
+        d = centres[:, None, :] - balls[None, :, :]
+        near = np.add.reduce(d * d, axis=2) < self._reach2  # (frames, primitives)
+        one_way = np.matmul(near, self._prim_of_frame.T)[self._a_of, self._b_of]
         n = len(self.pairs)
         both = one_way[:n] | one_way[n:]
         return np.concatenate([both, both])
