@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from kmovel.core.self_reach import PairReach
 from kmovel.core.types import VertexModel
 
 BIG = wp.constant(1.0e30)
@@ -48,9 +49,6 @@ BIG = wp.constant(1.0e30)
 BOX, CAPSULE, CYLINDER = 0, 1, 2
 #: Step of the central differences that give the repulsion direction (m).
 GRADIENT_STEP = 1.0e-4
-#: m: the host's float64 reach test of a pair (SelfCollision._reachable) keeps pairs this
-#: much beyond the cut, far more than the kernel's float32 rounding.
-REACH_MARGIN = 1.0e-3
 
 wp.set_module_options({"enable_backward": False})
 
@@ -381,17 +379,6 @@ class SelfCollision:
         self._is_box = np.array([_kind(p) == BOX for p in self._prims], bool)[:, None]
         bounds = np.array([_ball_radius(p) + 1.0e-4 for p in self._prims], np.float32)
         self._pbound = arr(bounds if n_prims else np.zeros(1, np.float32), wp.float32)
-        # what the host's reach test (_reachable) needs: the same balls in float64, and per
-        # frame the radius about its centre that holds its vertices
-        self._pbound64 = bounds.astype(np.float64)
-        self._prim_of_frame = np.zeros((m.n_frames, n_prims), bool)
-        for k, prim in enumerate(self._prims):
-            self._prim_of_frame[prim.frame, k] = True
-        self._vert_radius = np.zeros(m.n_frames)
-        for f in range(m.n_frames):
-            v = local[starts[f] : starts[f + 1]]
-            if len(v):
-                self._vert_radius[f] = float(np.linalg.norm(v - self._centre[f], axis=1).max())
         self._d = wp.zeros(max(n_items, 1), dtype=wp.float32, device=dev)
         self._irho = arr(self._item_rho.astype(np.float32), wp.float32)
         self._ilink = arr(self._item_link.astype(np.int32), wp.int32)
@@ -427,10 +414,8 @@ class SelfCollision:
             + float(self.rho.max())
             + 0.01
         )
-        # (frames, primitives): a vertex of the frame can be within the cut of the
-        # primitive's ball only if the centres are nearer than this, squared
-        reach = self._cut + REACH_MARGIN + self._pbound64[None, :] + self._vert_radius[:, None]
-        self._reach2 = reach * reach
+        # which pairs can come within the cut at all (capsule bounds, self_reach)
+        self._reach = PairReach(m, self._prims, self.pairs, self._cut, dev)
 
     @property
     def n_pairs(self) -> int:
@@ -463,35 +448,26 @@ class SelfCollision:
         gap -= self._sphere[a_of] + self._sphere[b_of]
         active = gap < self._cut
         self._write(self._active, active.astype(np.int32))
-        pa, pb, rot = self._placed_prims(F)
-        balls = np.where(self._is_box, pa, 0.5 * (pa + pb))
-        n_listed = self._list_items(active & self._reachable(centres, balls))
-        self._write(self._pc, balls.astype(np.float32))
-        self._write(self._pa, pa.astype(np.float32))
-        self._write(self._pb, pb.astype(np.float32))
-        self._write(self._rot, rot.astype(np.float32))
         self._write(self._frames, F.astype(np.float32))
         self._fill(self._pmin, 1.0e30)
         self._fill(self._lf, 0.0)
         self._fill(self._lm, 0.0)
-        place, items = self._commands()
-        place.run(m.n_vertices)
-        items.run(n_listed)
+        place, items, reach = self._commands()
+        n_listed = 0
+        if active.any():
+            self._fill(self._reach.reach, 0)
+            reach.run(len(self._reach.triplets))
+            near = self._host(self._reach.reach)[: len(self.pairs)] != 0
+            n_listed = self._list_items(active & np.concatenate([near, near]))
+        if n_listed:  # else no item can report or push: nothing to place or launch
+            pa, pb, rot = self._placed_prims(F)
+            self._write(self._pc, np.where(self._is_box, pa, 0.5 * (pa + pb)).astype(np.float32))
+            self._write(self._pa, pa.astype(np.float32))
+            self._write(self._pb, pb.astype(np.float32))
+            self._write(self._rot, rot.astype(np.float32))
+            place.run(m.n_vertices)
+            items.run(n_listed)
         return self._reduce(F)
-
-    def _reachable(self, centres: np.ndarray, balls: np.ndarray) -> np.ndarray:
-        """(n_ordered,) whether a vertex of either link of the pair can come within the cut
-        of a primitive ball of the other. Where none can, the kernel's ball test skips every
-        primitive for every item of the pair (sdf >= |p - centre| - bound >= cut): its items
-        report nothing and push nothing, so they need not run. Exact-math test with a 1 mm
-        margin for the kernel's float32; both directions together, so the closest pair's
-        items are always those of this pass."""
-        d = centres[:, None, :] - balls[None, :, :]
-        near = np.add.reduce(d * d, axis=2) < self._reach2  # (frames, primitives)
-        one_way = np.matmul(near, self._prim_of_frame.T)[self._a_of, self._b_of]
-        n = len(self.pairs)
-        both = one_way[:n] | one_way[n:]
-        return np.concatenate([both, both])
 
     def _list_items(self, active: np.ndarray) -> int:
         """Write the items of the ``active`` ordered pairs, ascending, into the item list;
@@ -575,7 +551,12 @@ class SelfCollision:
                 device=self.device,
                 record_cmd=True,
             )
-            self._cmds = [_Recorded(place, m.n_vertices), _Recorded(items, 1)]
+            reach = self._reach.command(self._frames)
+            self._cmds = [
+                _Recorded(place, m.n_vertices),
+                _Recorded(items, 1),
+                _Recorded(reach, max(len(self._reach.triplets), 1)),
+            ]
         return self._cmds
 
     def _reduce(self, F) -> SelfCollisionResult:
