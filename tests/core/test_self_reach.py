@@ -98,16 +98,19 @@ def test_reach_kernel_matches_its_twin_and_never_drops_a_near_pair(dev):
     reach = sc._reach
     assert len(reach.triplets) > 0
     rng = np.random.default_rng(29)
-    dropped = kept = 0
+    dropped = kept = n_tested = 0
     for _ in range(25):
         q = rng.uniform(chain.limits[:, 0], chain.limits[:, 1])
         F = chain.link_frames(q)
         sc.compute(F)  # runs the kernel on the frames of this pass
         margins = reach_margins_numpy(reach, F)
         got = reach.reach.numpy()[: reach.n_pairs] != 0
-        if sc._host(sc._active).any():  # else the pass ran no reach test
-            on_limit = np.abs(margins - reach.limit) < 1e-4  # float32 may go either way there
-            assert np.all((got == reachable_numpy(reach, F)) | on_limit)
+        # the pass tests only the pairs whose bounding spheres are near (sc._active)
+        tested = sc._host(sc._active)[: reach.n_pairs] != 0
+        assert not got[~tested].any()
+        on_limit = np.abs(margins - reach.limit) < 1e-4  # float32 may go either way there
+        assert np.all((got == reachable_numpy(reach, F)) | on_limit | ~tested)
+        n_tested += int(tested.sum())
         P = place_vertices(F, sc.model)
         for pi, (a, b) in enumerate(sc.pairs):
             if got[pi]:
@@ -118,4 +121,4 @@ def test_reach_kernel_matches_its_twin_and_never_drops_a_near_pair(dev):
                 mine = [p for p in sc.prims if p.frame == other]
                 d = link_sdf_numpy(P[sc.model.link == own], mine, F[other])
                 assert d.min() >= sc._cut
-    assert dropped > 50 and kept > 10
+    assert dropped > 50 and kept > 10 and n_tested > kept

@@ -456,7 +456,7 @@ class SelfCollision:
         n_listed = 0
         if active.any():
             self._fill(self._reach.reach, 0)
-            reach.run(len(self._reach.triplets))
+            reach.run(self._reach.list_pairs(active[: len(self.pairs)]))
             near = self._host(self._reach.reach)[: len(self.pairs)] != 0
             n_listed = self._list_items(active & np.concatenate([near, near]))
         if n_listed:  # else no item can report or push: nothing to place or launch

@@ -72,6 +72,7 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> floa
 
 @wp.kernel
 def pair_reach(
+    listed: wp.array(dtype=wp.int32),
     frames: wp.array(dtype=wp.mat44),
     src_frame: wp.array(dtype=wp.int32),
     src_p0: wp.array(dtype=wp.vec3),
@@ -87,9 +88,10 @@ def pair_reach(
     limit: float,
     reach: wp.array(dtype=wp.int32),
 ):
-    """One thread per (source capsule, target capsule, pair): ``reach[pair] = 1`` when the
-    placed segments are nearer than ``limit + R_src + r_tgt`` (``reach`` zero before)."""
-    t = wp.tid()
+    """One thread per listed triplet ``listed[tid]`` (source capsule, target capsule, pair):
+    ``reach[pair] = 1`` when the placed segments are nearer than ``limit + R_src + r_tgt``
+    (``reach`` zero before)."""
+    t = listed[wp.tid()]
     i = trip_src[t]
     k = trip_tgt[t]
     A = frames[src_frame[i]]
@@ -231,7 +233,26 @@ class PairReach:
         tr = self.triplets if len(self.triplets) else np.zeros((1, 3), np.int32)
         self._trip = [arr(np.ascontiguousarray(tr[:, j]), wp.int32) for j in range(3)]
         self.reach = wp.zeros(max(self.n_pairs, 1), dtype=wp.int32, device=device)
+        # the triplets of each pair (they are made pair by pair), for listing a pass's pairs
+        of_pair = self.triplets[:, 2] if len(self.triplets) else np.zeros(0, np.int32)
+        self._ranges = [np.flatnonzero(of_pair == k).astype(np.int32) for k in range(self.n_pairs)]
+        self._listed = wp.zeros(max(len(self.triplets), 1), dtype=wp.int32, device=device)
+        self._listed_np = self._listed.numpy() if device.is_cpu else None
         self._cmd = None
+
+    def list_pairs(self, pairs: np.ndarray) -> int:
+        """List the triplets of the pairs flagged in ``pairs`` (n_pairs,) for the next launch;
+        returns how many."""
+        lists = [r for r, on in zip(self._ranges, pairs, strict=True) if on]
+        n = int(sum(len(r) for r in lists))
+        if n:
+            if self._listed_np is not None:
+                np.concatenate(lists, out=self._listed_np[:n])
+            else:
+                full = np.zeros(self._listed.shape[0], np.int32)
+                full[:n] = np.concatenate(lists)
+                self._listed.assign(full)
+        return n
 
     def command(self, frames):
         """The recorded launch on the pass's float32 ``frames`` array (made once)."""
@@ -239,7 +260,7 @@ class PairReach:
             self._cmd = wp.launch(
                 pair_reach,
                 dim=max(len(self.triplets), 1),
-                inputs=[frames, *self._src, *self._tgt, *self._trip, self.limit],
+                inputs=[self._listed, frames, *self._src, *self._tgt, *self._trip, self.limit],
                 outputs=[self.reach],
                 device=self.device,
                 record_cmd=True,
