@@ -66,6 +66,30 @@ def _direct_cpu_call(cmd):
         return None
 
 
+class RecordedLaunch:
+    """A recorded ``wp.launch`` (``record_cmd=True``, first dimension ``dim``) run at any 1-D
+    dimension, for host-side passes outside a :class:`Launcher` (the self-collision pass):
+    on the CPU its compiled entry point is called directly (:func:`_direct_cpu_call`)."""
+
+    def __init__(self, cmd, dim: int):
+        self.cmd, self.dim = cmd, int(dim)
+        self.direct = _direct_cpu_call(cmd) if cmd.device.is_cpu else None
+
+    def run(self, dim: int) -> None:
+        if dim <= 0:
+            return
+        if self.direct is not None:
+            forward, bounds, bounds_ref, args_ref, _ = self.direct
+            bounds.shape[0] = dim
+            bounds.size = dim
+            forward(bounds_ref, args_ref)
+            return
+        if dim != self.dim:  # set_dim rebuilds the bounds: only when they change
+            self.cmd.set_dim(dim)
+            self.dim = dim
+        self.cmd.launch()
+
+
 class Launcher:
     """Launch cache, graph cache and host staging of one Warp device.
 

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from kmovel.core.launch import RecordedLaunch
 from kmovel.core.self_reach import PairReach
 from kmovel.core.types import VertexModel
 
@@ -510,9 +511,9 @@ class SelfCollision:
             arr.assign(data)
 
     def _commands(self) -> list:
-        """The two launches of a pass, recorded once (their arguments never change: the
-        buffers are made in ``_build``; packing them costs ~0.1 ms a launch on the CPU), as
-        :class:`_Recorded` (the CPU calls the compiled entry point directly)."""
+        """The launches of a pass (placement, items, reach test), recorded once (their
+        arguments never change: the buffers are made in ``_build``; packing them costs
+        ~0.1 ms a launch on the CPU), as :class:`~kmovel.core.launch.RecordedLaunch`."""
         if getattr(self, "_cmds", None) is None:
             m = self.model
             place = wp.launch(
@@ -553,9 +554,9 @@ class SelfCollision:
             )
             reach = self._reach.command(self._frames)
             self._cmds = [
-                _Recorded(place, m.n_vertices),
-                _Recorded(items, 1),
-                _Recorded(reach, max(len(self._reach.triplets), 1)),
+                RecordedLaunch(place, m.n_vertices),
+                RecordedLaunch(items, 1),
+                RecordedLaunch(reach, max(len(self._reach.triplets), 1)),
             ]
         return self._cmds
 
@@ -583,31 +584,6 @@ class SelfCollision:
         # g points away from `other`: from b towards a when the vertex is a's, else flip
         pts, normal = ((v, foot), g) if owner == a else ((foot, v), -g)
         return SelfCollisionResult(float(dist[k]), (a, b), pts, normal, dist, forces, moments)
-
-
-class _Recorded:
-    """A recorded ``wp.launch`` run at a given dimension: on the CPU its compiled entry point
-    is called directly (``Launch.launch`` re-packs every argument, ~15 µs a launch)."""
-
-    def __init__(self, cmd, dim: int):
-        from kmovel.core.launch import _direct_cpu_call
-
-        self.cmd, self.dim = cmd, int(dim)
-        self.direct = _direct_cpu_call(cmd) if cmd.device.is_cpu else None
-
-    def run(self, dim: int) -> None:
-        if dim <= 0:
-            return
-        if self.direct is not None:
-            forward, bounds, bounds_ref, args_ref, _ = self.direct
-            bounds.shape[0] = dim
-            bounds.size = dim
-            forward(bounds_ref, args_ref)
-            return
-        if dim != self.dim:  # set_dim rebuilds the bounds: only when they change
-            self.cmd.set_dim(dim)
-            self.dim = dim
-        self.cmd.launch()
 
 
 def _kind(p) -> int:
