@@ -30,6 +30,11 @@ farther apart than ``radius`` at q = 0: the IRB1600's built-in tube of link 4 en
 wrist fork, inside which the flange and the tool turn by design, so (4, 6) and (4, 7) drop
 out there (axis 5's limits guard them on the real robot).
 
+Work per pass: pairs whose bounding spheres are farther apart than the cut, and pairs that
+the capsule reach test of :mod:`kmovel.core.self_reach` finds out of reach, report nothing
+and push nothing; only the other pairs' items are launched, listed in ascending order (so
+the CPU's sums run in the same order as a launch over every item, bit for bit).
+
 Warp on ``cpu`` or ``cuda``; the numpy twin is :func:`reference_self_distances`.
 """
 
