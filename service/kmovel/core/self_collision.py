@@ -454,25 +454,29 @@ class SelfCollision:
         gap -= self._sphere[a_of] + self._sphere[b_of]
         active = gap < self._cut
         self._write(self._active, active.astype(np.int32))
-        self._write(self._frames, F.astype(np.float32))
-        self._fill(self._pmin, 1.0e30)
-        self._fill(self._lf, 0.0)
-        self._fill(self._lm, 0.0)
         place, items, reach = self._commands()
         n_listed = 0
         if active.any():
+            self._write(self._frames, F.astype(np.float32))
             self._fill(self._reach.reach, 0)
             reach.run(self._reach.list_pairs(active[: len(self.pairs)]))
             near = self._host(self._reach.reach)[: len(self.pairs)] != 0
             n_listed = self._list_items(active & np.concatenate([near, near]))
-        if n_listed:  # else no item can report or push: nothing to place or launch
-            pa, pb, rot = self._placed_prims(F)
-            self._write(self._pc, np.where(self._is_box, pa, 0.5 * (pa + pb)).astype(np.float32))
-            self._write(self._pa, pa.astype(np.float32))
-            self._write(self._pb, pb.astype(np.float32))
-            self._write(self._rot, rot.astype(np.float32))
-            place.run(m.n_vertices)
-            items.run(n_listed)
+        if not n_listed:  # no item can report or push: what the reduction would give
+            z = np.zeros((m.n_frames, 3))
+            return SelfCollisionResult(
+                float("inf"), None, None, None, np.full(len(self.pairs), np.inf), z, z.copy()
+            )
+        pa, pb, rot = self._placed_prims(F)
+        self._write(self._pc, np.where(self._is_box, pa, 0.5 * (pa + pb)).astype(np.float32))
+        self._write(self._pa, pa.astype(np.float32))
+        self._write(self._pb, pb.astype(np.float32))
+        self._write(self._rot, rot.astype(np.float32))
+        self._fill(self._pmin, 1.0e30)
+        self._fill(self._lf, 0.0)
+        self._fill(self._lm, 0.0)
+        place.run(m.n_vertices)
+        items.run(n_listed)
         return self._reduce(F)
 
     def _list_items(self, active: np.ndarray) -> int:
