@@ -122,3 +122,28 @@ def test_reach_kernel_matches_its_twin_and_never_drops_a_near_pair(dev):
                 d = link_sdf_numpy(P[sc.model.link == own], mine, F[other])
                 assert d.min() >= sc._cut
     assert dropped > 50 and kept > 10 and n_tested > kept
+
+
+@wp.kernel
+def _count_to(out: wp.array(dtype=wp.int32)):
+    out[wp.tid()] = wp.tid() + 1
+
+
+def test_recorded_launch_runs_at_any_dimension_direct_or_through_warp():
+    """RecordedLaunch (the pass's launches): the direct CPU entry call and Warp's own path
+    write exactly the first ``dim`` entries, whatever the dimension before."""
+    from kmovel.core.launch import RecordedLaunch
+
+    for direct in (True, False):
+        out = wp.zeros(16, dtype=wp.int32, device="cpu")
+        cmd = wp.launch(_count_to, dim=16, inputs=[out], device="cpu", record_cmd=True)
+        run = RecordedLaunch(cmd, 16)
+        assert (run.direct is not None) or not direct
+        if not direct:
+            run.direct = None
+        for dim in (3, 3, 1, 16, 0, 5):
+            out.zero_()
+            run.run(dim)
+            want = np.zeros(16, np.int32)
+            want[:dim] = np.arange(1, dim + 1)
+            assert np.array_equal(out.numpy(), want)

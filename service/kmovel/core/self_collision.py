@@ -564,7 +564,7 @@ class SelfCollision:
             reach = self._reach.command(self._frames)
             self._cmds = [
                 RecordedLaunch(place, m.n_vertices),
-                RecordedLaunch(items, 1),
+                RecordedLaunch(items, max(len(self._item_vertex), 1)),
                 RecordedLaunch(reach, max(len(self._reach.triplets), 1)),
             ]
         return self._cmds
