@@ -20,7 +20,17 @@ it; removing it at the previous request's joints leaves its surface in the map (
 no-obstacle demo then stops at 4 mm). Until such a request arrives no map of that frame is
 built (at 250 Hz: at most one controller period); only the very first map of a service
 uses the latest request before the frame (a lone first request must not wait for frames
-that keep arriving).
+that keep arriving). Meanwhile the worker does what needs no joints: it inserts the frames
+into the map (``ForcePipeline.insert_frames``), so that the request's joints leave only the
+robot removal, the outliers and the binning (``finish_ingest``; the same map, bit for bit).
+That is what makes the first map of a service come within the first reply's budget
+(``FIRST_REPLY_BUDGET``); a first reply whose map is not ready by then holds.
+
+Nothing is built for the first time on the way to a map: :meth:`MapWorker.prepare` (at
+start, and for every settings change that needs new tables) warms the pipeline on frames
+with content, so every kernel has run once and the first real map costs what the next ones
+cost. With a ``spare_factory`` the spare pipeline is built at start too (a pipeline built
+while replies run holds the interpreter for milliseconds at a time).
 
 Frames of several sensors are fused into one map per update (the backends rebuild the map
 from all frames of a call). When one sensor's frame arrives the worker waits up to
@@ -35,12 +45,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from kmovel.protocol.messages import Reason
 from kmovel.service.frame_intake import posed, prepare_sensors, scene_consistent
+from kmovel.service.map_warmup import warm_reply, warm_up
 from kmovel.service.plausibility import check_payload
 
 log = logging.getLogger(__name__)
@@ -51,6 +63,22 @@ MERGE_WINDOW = 0.012
 JOINTS_RING = 512
 #: The longest real time a first cycle waits for the first map (s).
 MAX_FIRST_WAIT = 1.0
+#: A cycle that waits for the first map replies this soon after its request arrived (s):
+#: with that map if it came in time, else with the HOLD of the frames at hand.
+FIRST_REPLY_BUDGET = 0.010
+#: Of that budget, what the reply needs after the map came: load, forces, guards (s).
+FIRST_REPLY_COMPUTE = 0.004
+
+
+def first_map_wait_until(t_recv: float, deadline: float) -> float:
+    """Until when (service clock) a cycle whose request arrived at ``t_recv`` may wait for
+    the first map: its reply must leave within ``FIRST_REPLY_BUDGET`` (and before its
+    ``deadline``), so the wait ends early enough to compute on the map that came."""
+    return min(t_recv + FIRST_REPLY_BUDGET, deadline) - FIRST_REPLY_COMPUTE
+
+
+#: ``MapWorker._build``: these frames wait for the settings the spare is being prepared for.
+_FOR_NEWER = object()
 
 
 @dataclass(frozen=True)
@@ -181,6 +209,10 @@ class MapWorker:
         self._spare = None  # the pipeline not in use (after the first swap)
         self._spare_job: _SpareJob | None = None
         self.n_swaps = 0
+        self._ahead = None  # (settings, slots, pipeline, InsertedFrames): no joints yet
+        self._warm_pending = False  # prepare() asks the worker's thread for a warm map
+        self._helper = ThreadPoolExecutor(1, thread_name_prefix="kmovel-map-check")
+        self.n_inserted_ahead = 0  # maps whose frames were inserted before their joints
 
     # ------------------------------------------------------------------------ lifecycle
     def start(self) -> MapWorker:
@@ -195,6 +227,11 @@ class MapWorker:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self._helper.shutdown(wait=False)
+
+    def _beside(self, fn, *args) -> Future:
+        """``fn(*args)`` on the worker's helper thread (the caller goes on meanwhile)."""
+        return self._helper.submit(fn, *args)
 
     def prepare(self, settings) -> float:
         """Build the ingest pipeline's per-sensor tables for ``settings`` (at start: before
@@ -202,11 +239,26 @@ class MapWorker:
         t0 = time.perf_counter()
         if self._prepared is settings:
             return 0.0
+        if self._prepared is None:  # at start, before any cycle: the replies' path too
+            warm_reply(self.runtime.pipeline, self.runtime.chain)
         if self.pipeline.settings != settings:
             self.pipeline.update_settings(settings)
         prepare_sensors(self.pipeline, settings, self.runtime.chain)
         self._prepared = settings
+        # The warm map runs on the worker's own thread, first thing: numpy's buffers come
+        # from a per-thread heap, and a thread's first large ones cost page faults (ms).
+        self._warm_pending = True
+        if self._thread is not None and self._thread.is_alive():
+            self.wake()
+        if self._spare_factory is not None and self._spare is None and self._spare_job is None:
+            self._spare = self._spare_factory(settings)  # prepared when a PATCH needs it
         return time.perf_counter() - t0
+
+    def _prepare_tables(self, pipeline, settings) -> None:
+        """The per-sensor tables of ``settings`` and one warm map (see :func:`warm_up`:
+        its frames have the configured sizes and poses, so they build those tables)."""
+        if not warm_up(pipeline, settings, self.runtime.chain):
+            prepare_sensors(pipeline, settings, self.runtime.chain)
 
     def wake(self) -> None:
         """New frames, joints or settings: look again."""
@@ -259,37 +311,63 @@ class MapWorker:
     # ----------------------------------------------------------------------------- loop
     def _run(self) -> None:
         while not self._stop.is_set():
+            self._warm_if_pending()
             self._wake.wait()
             self._wake.clear()
             if self._stop.is_set():
                 return
+            self._warm_if_pending()
             try:
                 self._update()
             except Exception:
                 log.exception("map update failed; the replies hold until a map is built")
                 self._publish_failure()
 
+    def _warm_if_pending(self) -> None:
+        if self._warm_pending:
+            self._warm_pending = False
+            warm_up(self.pipeline, self._prepared, self.runtime.chain, self._beside)
+            self._ahead = None  # the warm map replaced what was inserted
+
     def _update(self) -> None:
         rt = self.runtime
         joints_seen = rt._joints.count
         settings = rt.requested_settings
+        newer = None  # settings being prepared on the spare while maps go on under these
         if settings is not self._prepared:
             if self._spare_factory is not None and self._needs_tables(settings):
                 if not self._spare_ready(settings):
-                    settings = self._prepared  # maps under the current settings meanwhile
+                    newer, settings = settings, self._prepared  # maps go on meanwhile
             elif not self._apply(settings):
                 settings = rt.settings  # refused: the current settings stay
         slots, serial, seen = self._snapshot(settings)
         if serial == self._published_serial and settings is self._published_settings:
             self._done(seen, settings)
             return
-        if not self._round_complete(slots) and self.merge_window > 0 and not self._forced:
+        first = self._first_from_ahead(settings, slots)
+        if first is not None:
+            # The service's very first map: from the frames inserted while no joints were
+            # known, not from newer ones that would have to be inserted first (the first
+            # reply is waiting); the newer frames get the next map.
+            slots = first
+            serial = seen = max(sl.serial for sl in first)
+            self.wake()
+        elif not self._round_complete(slots) and self.merge_window > 0 and not self._forced:
             # the other sensors' frames of this round are probably on their way
             self._wait(self._round_event(), self.merge_window)
             slots, serial, seen = self._snapshot(settings)
-        state = self._build(settings, slots, serial)
+        state = self._build(settings, slots, serial, newer)
+        if first is not None:
+            self._ahead = None  # used once, whatever became of it (a verdict: not again)
+        if state is _FOR_NEWER:  # the spare's swap wakes the worker again
+            self._done(seen, settings)
+            return
         if state is None:  # no joints yet: the first valid request wakes the worker again
             self._done(seen, settings, no_joints=True, joints_seen=joints_seen)
+            if rt._joints.count != joints_seen:
+                # a request came while the frames were inserted, before no_joints was set
+                # (it saw none to wake the worker for): look again
+                self.wake()
             return
         self._publish(state)
         self._done(seen, settings)
@@ -303,7 +381,7 @@ class MapWorker:
             old = self._prepared
             p.update_settings(settings)
             if old is None or settings.sensors != old.sensors or settings.map != old.map:
-                prepare_sensors(p, settings, rt.chain)
+                self._prepare_tables(p, settings)
         except Exception:
             log.exception("new settings could not be applied; keeping the old ones")
             rt._drop_pending(settings)
@@ -348,7 +426,7 @@ class MapWorker:
             p = spare if spare is not None else self._spare_factory(job.settings)
             if p.settings != job.settings:
                 p.update_settings(job.settings)
-            prepare_sensors(p, job.settings, self.runtime.chain)
+            self._prepare_tables(p, job.settings)
             job.pipeline = p
         except Exception:
             log.exception("new settings could not be applied; keeping the old ones")
@@ -376,8 +454,12 @@ class MapWorker:
         self._wake.clear()
         return self._wake
 
-    def _build(self, settings, slots, serial) -> MapState | None:
-        """The map of these frames, or the verdict that holds the replies."""
+    def _build(self, settings, slots, serial, newer=None) -> MapState | None:
+        """The map of these frames, or the verdict that holds the replies; None: no joints
+        for them yet; ``_FOR_NEWER``: a frame checked under ``newer`` (settings whose
+        tables the spare is building) does not fit ``settings`` (a new frame size): it
+        waits for them, and the replies keep the map they have (its frames age as usual),
+        rather than hold DEGRADED for the frame being of the size they asked for."""
         rt = self.runtime
         prev = {id(sl) for sl in self._last_slots if sl is not None}
         n_new = sum(1 for sl in slots if sl is not None and id(sl) not in prev)
@@ -387,7 +469,10 @@ class MapWorker:
         if any(sl.ahead > settings.safety.max_clock_ahead for sl in slots):
             return MapState(**base, verdict=int(Reason.SENSOR_CLOCK_AHEAD))
         for sl, c in zip(slots, settings.sensors, strict=True):
-            v = self._valid_fraction(sl, c, settings)
+            for_newer = newer is not None and sl.checked and sl.checked_under is newer
+            v = self._valid_fraction(sl, c, settings, count=not for_newer)
+            if v is None and for_newer:
+                return _FOR_NEWER
             if v is None or v < c.min_valid_fraction:
                 return MapState(**base, verdict=int(Reason.DEGRADED_SENSOR_DATA))
         arrived = max(sl.received for sl in slots)  # service clock
@@ -397,28 +482,77 @@ class MapWorker:
             # rather than a first reply that waits for a request after a frame while the
             # frames keep coming.
             q = rt._joints.latest()
-        if q is None:
-            return None  # no request since the frame: the next one wakes the worker
         frames = [posed(sl, c) for sl, c in zip(slots, settings.sensors, strict=True)]
-        ok, scene, why = scene_consistent(self.pipeline, frames, settings.sensors, q)
+        ahead = self._inserted_ahead(settings, slots)
+        if q is None:
+            # no request since the frame: the next one wakes the worker, which then only
+            # has to remove the robot from the frames inserted now
+            if ahead is None:
+                inserted = self.pipeline.insert_frames(frames)
+                self._ahead = (settings, slots, self.pipeline, inserted)
+            return None
+        # The scene check (host numpy) runs beside the map's kernels (Warp, which releases
+        # the interpreter): the map of frames that fail it is built and then not published.
+        check = self._beside(scene_consistent, self.pipeline, frames, settings.sensors, q)
+        t0 = time.perf_counter()
+        self._ahead = None
+        try:
+            stats = None
+            if ahead is not None:
+                try:
+                    stats = self.pipeline.finish_ingest(ahead, q)
+                    self.n_inserted_ahead += 1
+                except ValueError:  # another ingest came in between: these frames again
+                    ahead = None
+            if stats is None:
+                stats = self.pipeline.ingest(frames, q)
+            points = self.pipeline.export_obstacles()
+        finally:
+            ok, scene, why = check.result()
+        dt = time.perf_counter() - t0
         if not ok:
             return MapState(
                 **base, verdict=int(Reason.SCENE_INCONSISTENT), scene=scene, reject=why, q=q
             )
-        t0 = time.perf_counter()
-        stats = self.pipeline.ingest(frames, q)
-        points = self.pipeline.export_obstacles()
-        dt = time.perf_counter() - t0
+        if ahead is not None:
+            dt += ahead.seconds  # the map's cost, wherever it was paid
         return MapState(**base, points=points, stats=stats, ingest_s=dt, q=q, scene=scene)
 
-    def _valid_fraction(self, slot, cfg, settings):
+    def _first_from_ahead(self, settings, slots):
+        """Before the first usable map, once joints came: the slots of the frames inserted
+        ahead, when they are complete and older than ``slots`` (else None; without joints
+        the newer frames are inserted ahead instead)."""
+        a = self._ahead
+        if self._generation_usable or a is None or a[0] is not settings:
+            return None
+        if not self.runtime._joints:
+            return None
+        if a[2] is not self.pipeline or any(sl is None for sl in a[1]):
+            return None
+        if len(a[1]) == len(slots) and all(x is y for x, y in zip(a[1], slots, strict=True)):
+            return None  # they are the latest: the usual path
+        return a[1]
+
+    def _inserted_ahead(self, settings, slots):
+        """The frames of exactly these slots inserted ahead into the ingest pipeline under
+        these settings, if they still are (else None)."""
+        a = self._ahead
+        if a is None or a[0] is not settings or a[2] is not self.pipeline:
+            return None
+        if len(a[1]) != len(slots) or any(x is not y for x, y in zip(a[1], slots, strict=True)):
+            return None
+        return a[3]
+
+    def _valid_fraction(self, slot, cfg, settings, count: bool = True):
         """The slot's valid fraction under ``settings`` (None: not plausible under them):
-        a network frame checked under other settings is checked again."""
+        a network frame checked under other settings is checked again (``count``: a
+        rejection is counted)."""
         if not slot.checked or slot.checked_under is settings:
             return slot.valid_fraction
         verdict = check_payload(slot.frame, cfg, settings.zenoh.max_points)
         if verdict.reason is not None:
-            self.runtime.reject("sensor", verdict.reason)
+            if count:
+                self.runtime.reject("sensor", verdict.reason)
             return None
         return verdict.valid_fraction
 
