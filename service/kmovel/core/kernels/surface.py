@@ -14,63 +14,9 @@ import warp as wp
 
 from kmovel.core.kernels.bins import PointBins, bin_range_lo
 from kmovel.core.kernels.common import BIG
+from kmovel.core.kernels.sdf import BOX, CAPSULE, CYLINDER, link_sdf  # noqa: F401 (kinds re-exported)
 
 wp.set_module_options({"enable_backward": False})
-
-#: Primitive kinds in the table (the order of :mod:`kmovel.core.self_collision`).
-BOX, CAPSULE, CYLINDER = 0, 1, 2
-
-
-@wp.func
-def primitive_sdf(
-    p: wp.vec3, kind: int, a: wp.vec3, b: wp.vec3, rot: wp.mat33, radius: float
-) -> float:
-    """Signed distance of ``p`` (link frame) to one primitive (the numpy twins are the
-    ``sdf`` methods of :mod:`kmovel.core.robot_model`)."""
-    if kind == 0:
-        q = wp.transpose(rot) * (p - a)
-        d = wp.vec3(wp.abs(q[0]) - b[0], wp.abs(q[1]) - b[1], wp.abs(q[2]) - b[2])
-        o = wp.vec3(wp.max(d[0], 0.0), wp.max(d[1], 0.0), wp.max(d[2], 0.0))
-        return wp.length(o) + wp.min(wp.max(d[0], wp.max(d[1], d[2])), 0.0)
-    ab = b - a
-    L2 = wp.dot(ab, ab)
-    if kind == 1:
-        t = 0.0
-        if L2 > 0.0:
-            t = wp.clamp(wp.dot(p - a, ab) / L2, 0.0, 1.0)
-        return wp.length(p - (a + t * ab)) - radius
-    L = wp.sqrt(L2)
-    axis = ab / L
-    rel = p - a
-    t = wp.dot(rel, axis)
-    radial = wp.length(rel - t * axis) - radius
-    axial = wp.abs(t - 0.5 * L) - 0.5 * L
-    o2 = wp.vec2(wp.max(radial, 0.0), wp.max(axial, 0.0))
-    return wp.length(o2) + wp.min(wp.max(radial, axial), 0.0)
-
-
-@wp.func
-def link_sdf(
-    q: wp.vec3,
-    p0: int,
-    p1: int,
-    kind: wp.array(dtype=wp.int32),
-    pa: wp.array(dtype=wp.vec3),
-    pb: wp.array(dtype=wp.vec3),
-    rot: wp.array(dtype=wp.mat33),
-    radius: wp.array(dtype=wp.float32),
-    centre: wp.array(dtype=wp.vec3),
-    bound: wp.array(dtype=wp.float32),
-    cap: float,
-) -> float:
-    """min(cap, sdf of the union of primitives p0..p1-1 at ``q``, link frame): a primitive
-    lies in its ball (``centre``, ``bound``), so one whose ball is no nearer than the best so
-    far cannot lower it and is not evaluated."""
-    best = float(cap)
-    for j in range(p0, p1):
-        if wp.length(q - centre[j]) - bound[j] < best:
-            best = wp.min(best, primitive_sdf(q, kind[j], pa[j], pb[j], rot[j], radius[j]))
-    return best
 
 
 @wp.kernel
