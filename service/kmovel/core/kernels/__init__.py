@@ -6,7 +6,10 @@
 - :mod:`.bins`: counting sort of points into a coarse grid and the radius query on it;
 - :mod:`.removal`: robot self-removal and the outlier filters of both maps;
 - :mod:`.forces`: placing vertices, forward kinematics, the force sum and the per-link
-  reduction.
+  reduction;
+- :mod:`.sdf`: the signed distance of a link's primitives (self-collision pass and
+  link-surface distances);
+- :mod:`.surface`: the link-surface distance scan over the candidate obstacle voxels.
 
 Conventions: positions are ``wp.vec3`` metres in the base frame unless named ``*_sensor``;
 voxel grids are ``origin + index * voxel_size``; ``counts`` is the pipeline's small int32
