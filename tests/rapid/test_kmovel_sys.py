@@ -36,6 +36,9 @@ class KcaServer:
         self.max_step_mm = max_step_mm
         self.requests: list = []
         self.connections = 0
+        # Set once a BYE was read: KMoveLClose sends it and closes without waiting for the echo,
+        # so the program can finish before this thread has read it.
+        self.said_bye = threading.Event()
         self.sock = socket.socket()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(("127.0.0.1", 0))
@@ -85,7 +88,11 @@ class KcaServer:
                     elif isinstance(msg, Goal):
                         out = GoalAck(msg.seq, Status.OK, Reason.NONE)
                     elif isinstance(msg, Bye):
-                        conn.sendall(codec.encode(Bye(msg.seq)))
+                        self.said_bye.set()
+                        try:
+                            conn.sendall(codec.encode(Bye(msg.seq)))
+                        except OSError:
+                            pass  # the controller closed right after its BYE
                         break
                     conn.sendall(codec.encode(out))
 
@@ -336,7 +343,8 @@ def test_offsets_are_rotated_into_the_work_object_and_v_is_used(server_factory):
     assert (first_step.x, first_step.y, first_step.z) == pytest.approx((-90, -702, 450), abs=1e-3)
     assert all(m[2].v_tcp == 55 for m in backend.moves[1:])  # \V replaces v_tcp
     assert backend.moves[1][5].uframe.rot.q4 == pytest.approx(0.7071068)
-    assert isinstance(srv.requests[-1], Bye)  # KMoveLClose says BYE
+    assert srv.said_bye.wait(10.0)  # KMoveLClose says BYE (and does not wait for the echo)
+    assert isinstance(srv.requests[-1], Bye)
 
 
 def test_disabled_kmovel_is_a_plain_movel_with_t(server_factory):
