@@ -44,22 +44,20 @@ class GatedIngest:
         self.qs: list = []
         self.fail = False  # the next ingest raises (a pipeline failure)
 
-    def ingest(self, frames, q):
+    def _pass_gate(self, q) -> None:
         self.entered.set()
         assert self.gate.wait(30.0), "the test never opened the gate"
         if self.fail:
             self.fail = False
             raise RuntimeError("ingest failed")
         self.qs.append(np.array(q))
+
+    def ingest(self, frames, q):
+        self._pass_gate(q)
         return self._inner.ingest(frames, q)
 
     def finish_ingest(self, inserted, q):  # the joints' half of a split ingest: the same
-        self.entered.set()
-        assert self.gate.wait(30.0), "the test never opened the gate"
-        if self.fail:
-            self.fail = False
-            raise RuntimeError("ingest failed")
-        self.qs.append(np.array(q))
+        self._pass_gate(q)
         return self._inner.finish_ingest(inserted, q)
 
     def __getattr__(self, name):
